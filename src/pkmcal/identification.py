@@ -1,0 +1,382 @@
+"""Generic linear identification: identifiability by pivoted QR and weighted least squares.
+
+Works on any model that provides a sensitivity matrix with named columns (a :class:`ParameterLayout`).
+The equations are those of the paper's section II-B:
+
+* the global sensitivity matrix stacks the per-pose matrices, eq. (23): ``dX_G = S_G dk``;
+* the base of identifiable parameters comes from a QR decomposition with column pivoting of ``S_G``
+  (section II-B, "Identifiability"), here on the weighted matrix with unit-norm columns so that neither the
+  units of the rows (mm, rad) nor those of the columns decide the rank;
+* the base errors are the weighted least-squares solution of eq. (25), ``dX_G = S_G^b dk^b``, eq. (26).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike
+
+from pkmcal.errors import PkmcalError
+from pkmcal.params import FloatArray, ParameterLayout
+
+#: Default rank tolerance on the unit-norm, weighted columns (the residual of a column after projection
+#: on the columns already in the base, relative to its own norm).
+DEFAULT_RANK_TOL = 1e-8
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """Which parameters the data identifies, and what the others are absorbed into.
+
+    Attributes
+    ----------
+    layout : ParameterLayout
+        Layout of the columns of the analysed sensitivity matrix.
+    base : tuple of int
+        Indices (into ``layout``) of the base of identifiable parameters, in layout order.
+    absorbed : dict
+        For each parameter outside the base whose column is not zero: ``{base name: coefficient}`` with
+        ``column_j = sum_b coefficient_b * column_b``. The identified value of base parameter ``b`` is then
+        ``dk_b + sum_j coefficient_bj * dk_j``.
+    no_effect : tuple of str
+        Parameters whose column is zero: the data cannot see them at all.
+    condition_number : float
+        Condition number of the weighted base matrix with unit-norm columns.
+    singular_values : ndarray, shape (b,)
+        Singular values of that matrix.
+    """
+
+    layout: ParameterLayout
+    base: tuple[int, ...]
+    absorbed: dict[str, dict[str, float]]
+    no_effect: tuple[str, ...]
+    condition_number: float
+    singular_values: FloatArray = field(repr=False)
+
+    @property
+    def rank(self) -> int:
+        """Number of identifiable parameters (the size of the base)."""
+        return len(self.base)
+
+    @property
+    def base_names(self) -> tuple[str, ...]:
+        """Names of the base parameters, in layout order."""
+        return tuple(self.layout.names[i] for i in self.base)
+
+    @property
+    def unidentifiable(self) -> tuple[str, ...]:
+        """Names of the parameters outside the base, in layout order."""
+        chosen = set(self.base)
+        return tuple(n for i, n in enumerate(self.layout.names) if i not in chosen)
+
+    @property
+    def combinations(self) -> dict[str, str]:
+        """Readable combination identified in place of each base parameter that absorbs others.
+
+        Keys are base names, values strings such as ``"a2x - b2x"``. Coefficients are in internal units
+        (mm, rad); a coefficient of exactly +-1 is written as a sign.
+        """
+        terms: dict[str, list[tuple[str, float]]] = {}
+        for other, coeffs in self.absorbed.items():
+            for base_name, c in coeffs.items():
+                terms.setdefault(base_name, []).append((other, c))
+        out = {}
+        for base_name in self.base_names:
+            if base_name in terms:
+                text = base_name
+                for other, c in terms[base_name]:
+                    text += " " + _format_term(c, other)
+                out[base_name] = text
+        return out
+
+
+def _format_term(c: float, name: str) -> str:
+    sign = "-" if c < 0 else "+"
+    mag = abs(c)
+    if abs(mag - 1.0) < 1e-6:
+        return f"{sign} {name}"
+    return f"{sign} {mag:.6g}*{name}"
+
+
+def global_sensitivity(sensitivity: ArrayLike, rows: Sequence[int] | None = None) -> FloatArray:
+    """Stack per-pose sensitivity matrices into the global matrix of eq. (23).
+
+    Parameters
+    ----------
+    sensitivity : array_like, shape (m, n_X, n)
+        ``S_C(q_k)`` for the ``m`` configurations.
+    rows : sequence of int, optional
+        Rows of ``dX`` to keep (for example the position rows only); all rows by default.
+
+    Returns
+    -------
+    S_G : ndarray, shape (m * len(rows), n)
+        Pose-major stacking: the rows of pose 1, then those of pose 2, ...
+    """
+    S = np.asarray(sensitivity, dtype=float)
+    if S.ndim != 3:
+        raise PkmcalError(f"sensitivity must have shape (m, n_X, n), got {S.shape}")
+    if rows is not None:
+        S = S[:, list(rows), :]
+    return S.reshape(-1, S.shape[-1])
+
+
+def analyse_identifiability(
+    S_G: ArrayLike,
+    layout: ParameterLayout,
+    row_sigma: ArrayLike | None = None,
+    *,
+    priority: Sequence[str] | None = None,
+    tol: float = DEFAULT_RANK_TOL,
+) -> Identifiability:
+    """Find the base of identifiable parameters by QR with column pivoting.
+
+    Parameters
+    ----------
+    S_G : array_like, shape (M, n)
+        Global sensitivity matrix, eq. (23).
+    layout : ParameterLayout
+        Names and units of the ``n`` columns.
+    row_sigma : array_like, shape (M,), optional
+        Measurement standard deviation of each row (internal units); rows are divided by it so that mm and
+        rad rows are comparable. Unit weights by default.
+    priority : sequence of str, optional
+        Preferred order in which to take parameters into the base when several choices span the same
+        space (the rank does not depend on it). By default the pivot order of the QR decomposition.
+    tol : float
+        Rank tolerance: a column enters the base when its residual after projection on the columns already
+        chosen exceeds ``tol`` times its norm (columns are unit-norm at that point).
+
+    Returns
+    -------
+    Identifiability
+    """
+    S = np.asarray(S_G, dtype=float)
+    if S.ndim != 2 or S.shape[1] != layout.size:
+        raise PkmcalError(f"S_G must have shape (M, {layout.size}), got {S.shape}")
+    if not np.all(np.isfinite(S)):
+        raise PkmcalError("S_G contains non-finite values")
+    W = _weighted(S, row_sigma)
+    norms = np.linalg.norm(W, axis=0)
+    ref = norms.max() if norms.size else 0.0
+    if ref == 0.0:
+        raise PkmcalError("the sensitivity matrix is zero: the data sees no parameter")
+    active = norms > 1e-12 * ref
+    no_effect = tuple(n for n, a in zip(layout.names, active, strict=True) if not a)
+    Wn = np.zeros_like(W)
+    Wn[:, active] = W[:, active] / norms[active]
+
+    _, _, piv = scipy.linalg.qr(Wn, mode="economic", pivoting=True)
+    order = [int(p) for p in piv if active[p]]
+    if priority is not None:
+        pri = [layout.index(p) for p in priority]
+        order = [p for p in pri if active[p]] + [p for p in order if p not in pri]
+
+    # Greedy selection: modified Gram-Schmidt (twice, for stability) on the unit-norm columns.
+    basis: list[FloatArray] = []
+    chosen: list[int] = []
+    for j in order:
+        v = Wn[:, j].copy()
+        for _ in range(2):
+            for b in basis:
+                v -= (b @ v) * b
+        res = float(np.linalg.norm(v))
+        if res > tol:
+            basis.append(v / res)
+            chosen.append(j)
+    base = tuple(sorted(chosen))
+
+    Sb = W[:, list(base)]
+    absorbed: dict[str, dict[str, float]] = {}
+    for j in range(layout.size):
+        if j in base or not active[j]:
+            continue
+        c, *_ = np.linalg.lstsq(Sb, W[:, j], rcond=None)
+        contrib = np.abs(c) * norms[list(base)] / norms[j]
+        absorbed[layout.names[j]] = {
+            layout.names[b]: float(cb) for b, cb, w in zip(base, c, contrib, strict=True) if w > 1e-8
+        }
+    sv = np.linalg.svd(Wn[:, list(base)], compute_uv=False)
+    cond = float(sv[0] / sv[-1]) if sv.size else float("inf")
+    return Identifiability(
+        layout=layout,
+        base=base,
+        absorbed=absorbed,
+        no_effect=no_effect,
+        condition_number=cond,
+        singular_values=sv,
+    )
+
+
+def _weighted(S: FloatArray, row_sigma: ArrayLike | None) -> FloatArray:
+    if row_sigma is None:
+        return S
+    sig = np.asarray(row_sigma, dtype=float)
+    if sig.shape != (S.shape[0],):
+        raise PkmcalError(f"row_sigma must have shape ({S.shape[0]},), got {sig.shape}")
+    if not np.all(sig > 0):
+        raise PkmcalError("measurement standard deviations must be positive")
+    return S / sig[:, None]
+
+
+@dataclass(frozen=True)
+class ResidualStats:
+    """RMS and maximum absolute value of residuals, per kind of row (internal units)."""
+
+    rms: dict[str, float]
+    max_abs: dict[str, float]
+
+
+def residual_stats(residuals: FloatArray, row_units: Sequence[str]) -> ResidualStats:
+    """Residual statistics grouped by row unit (``"mm"`` rows and ``"rad"`` rows)."""
+    units = np.asarray(row_units)
+    rms: dict[str, float] = {}
+    mx: dict[str, float] = {}
+    for u in dict.fromkeys(row_units):
+        r = residuals[units == u]
+        rms[u] = float(np.sqrt(np.mean(r**2)))
+        mx[u] = float(np.max(np.abs(r)))
+    return ResidualStats(rms=rms, max_abs=mx)
+
+
+@dataclass(frozen=True)
+class LinearIdentification:
+    """Result of the weighted least-squares identification of eq. (26).
+
+    Attributes
+    ----------
+    identifiability : Identifiability
+        Rank, base and absorbed combinations.
+    base_values : ndarray, shape (b,)
+        Identified base errors (internal units), in the order of ``identifiability.base``.
+    covariance : ndarray, shape (b, b)
+        ``(S_b^T W S_b)^-1`` with ``W`` the inverse noise variances: the covariance of ``base_values`` if
+        the stated noise is right.
+    sigma0 : float
+        A-posteriori standard deviation of unit weight, ``sqrt(r^T W r / (M - b))``; near 1 when the model
+        and the stated noise are right.
+    residuals_before, residuals_after : ndarray, shape (M,)
+        ``dX_G`` and ``dX_G - S_b dk_b`` (internal units).
+    row_units : tuple of str
+        Unit of each row (``"mm"`` or ``"rad"``).
+    """
+
+    identifiability: Identifiability
+    base_values: FloatArray
+    covariance: FloatArray
+    sigma0: float
+    residuals_before: FloatArray
+    residuals_after: FloatArray
+    row_units: tuple[str, ...]
+
+    @property
+    def layout(self) -> ParameterLayout:
+        """Layout of the full parameter vector."""
+        return self.identifiability.layout
+
+    @property
+    def base_std(self) -> FloatArray:
+        """Standard deviations of the base errors, shape (b,)."""
+        return np.sqrt(np.diag(self.covariance))
+
+    def full_vector(self) -> FloatArray:
+        """Errors as a full vector, shape (n,): base values in place, zero elsewhere.
+
+        ``S_C @ full_vector()`` equals ``S_C^b @ base_values``, which is what compensation (eq. 30) needs.
+        """
+        v = np.zeros(self.layout.size)
+        v[list(self.identifiability.base)] = self.base_values
+        return v
+
+    def value(self, name: str) -> float | None:
+        """Identified value of parameter ``name`` (internal units), ``None`` if it is outside the base."""
+        i = self.layout.index(name)
+        base = self.identifiability.base
+        return float(self.base_values[base.index(i)]) if i in base else None
+
+    def std(self, name: str) -> float | None:
+        """Standard deviation of parameter ``name`` (internal units), ``None`` if it is outside the base."""
+        i = self.layout.index(name)
+        base = self.identifiability.base
+        return float(self.base_std[base.index(i)]) if i in base else None
+
+    def stats_before(self) -> ResidualStats:
+        """Residual statistics before identification."""
+        return residual_stats(self.residuals_before, self.row_units)
+
+    def stats_after(self) -> ResidualStats:
+        """Residual statistics after identification."""
+        return residual_stats(self.residuals_after, self.row_units)
+
+
+def identify_linear(
+    S_G: ArrayLike,
+    dX_G: ArrayLike,
+    layout: ParameterLayout,
+    row_sigma: ArrayLike,
+    row_units: Sequence[str],
+    *,
+    priority: Sequence[str] | None = None,
+    tol: float = DEFAULT_RANK_TOL,
+) -> LinearIdentification:
+    """Identify the base errors by weighted least squares, eqs. (23)-(26).
+
+    Parameters
+    ----------
+    S_G : array_like, shape (M, n)
+        Global sensitivity matrix at the nominal geometry.
+    dX_G : array_like, shape (M,)
+        Measured minus nominal pose components, stacked like ``S_G`` (mm and rad).
+    layout : ParameterLayout
+        Names and units of the ``n`` columns.
+    row_sigma : array_like, shape (M,)
+        Measurement noise standard deviation of each row (mm or rad).
+    row_units : sequence of str, length M
+        ``"mm"`` or ``"rad"`` for each row, for the residual statistics.
+    priority, tol
+        See :func:`analyse_identifiability`.
+
+    Returns
+    -------
+    LinearIdentification
+    """
+    S = np.asarray(S_G, dtype=float)
+    y = np.asarray(dX_G, dtype=float)
+    if y.shape != (S.shape[0],):
+        raise PkmcalError(f"dX_G must have shape ({S.shape[0]},), got {y.shape}")
+    if not np.all(np.isfinite(y)):
+        raise PkmcalError("measured deviations dX_G contain non-finite values")
+    if len(row_units) != S.shape[0]:
+        raise PkmcalError(f"row_units must have {S.shape[0]} entries, got {len(row_units)}")
+    ident = analyse_identifiability(S, layout, row_sigma, priority=priority, tol=tol)
+    b = ident.rank
+    M = S.shape[0]
+    if M <= b:
+        raise PkmcalError(
+            f"too few measurements: {M} equations for {b} identifiable parameters; "
+            f"at least {b + 1} are needed (more poses, or fewer parameters)"
+        )
+    sig = np.asarray(row_sigma, dtype=float)
+    A = S[:, list(ident.base)] / sig[:, None]
+    yw = y / sig
+    # Column scaling for a well-conditioned solve; undone on the solution and covariance.
+    cs = np.linalg.norm(A, axis=0)
+    Q, R = np.linalg.qr(A / cs)
+    z = scipy.linalg.solve_triangular(R, Q.T @ yw)
+    values = z / cs
+    Rinv = scipy.linalg.solve_triangular(R, np.eye(b))
+    cov = (Rinv @ Rinv.T) / np.outer(cs, cs)
+    after = y - S[:, list(ident.base)] @ values
+    sigma0 = float(np.sqrt(np.sum((after / sig) ** 2) / (M - b)))
+    return LinearIdentification(
+        identifiability=ident,
+        base_values=values,
+        covariance=cov,
+        sigma0=sigma0,
+        residuals_before=y.copy(),
+        residuals_after=after,
+        row_units=tuple(row_units),
+    )

@@ -1,0 +1,88 @@
+"""Named, ordered parameter layouts.
+
+Every column of a sensitivity matrix has a name and a unit, so that identification results, bases of
+identifiable parameters and the combinations they absorb can be printed in words.
+
+Units inside pkmcal are millimetres (``"mm"``) and radians (``"rad"``); :meth:`ParameterLayout.to_display`
+converts radians to degrees for files, the command line and plots.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pkmcal.errors import PkmcalError
+
+FloatArray = NDArray[np.floating[Any]]
+
+#: Units a parameter may have inside pkmcal.
+INTERNAL_UNITS = ("mm", "rad")
+
+
+@dataclass(frozen=True)
+class ParameterLayout:
+    """Ordered names and internal units of a parameter vector.
+
+    Parameters
+    ----------
+    names : tuple of str
+        Parameter names, in vector order.
+    units : tuple of str
+        ``"mm"`` or ``"rad"`` for each name.
+    """
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.names) != len(self.units):
+            raise PkmcalError(f"layout has {len(self.names)} names but {len(self.units)} units")
+        if len(set(self.names)) != len(self.names):
+            raise PkmcalError(f"layout names must be unique, got {self.names}")
+        bad = [u for u in self.units if u not in INTERNAL_UNITS]
+        if bad:
+            raise PkmcalError(f"layout units must be one of {INTERNAL_UNITS}, got {bad}")
+
+    @property
+    def size(self) -> int:
+        """Number of parameters."""
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        """Position of parameter ``name`` in the vector."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise PkmcalError(
+                f"unknown parameter {name!r}; expected one of {', '.join(self.names)}"
+            ) from None
+
+    def check_vector(self, values: ArrayLike, what: str = "parameter vector") -> FloatArray:
+        """Return ``values`` as a float array of shape ``(..., size)`` or raise."""
+        arr = np.asarray(values, dtype=float)
+        if arr.ndim == 0 or arr.shape[-1] != self.size:
+            raise PkmcalError(
+                f"{what} must have {self.size} entries ({', '.join(self.names)}), got {arr.shape}"
+            )
+        return arr
+
+    @property
+    def display_units(self) -> tuple[str, ...]:
+        """Units used at the edges: ``"deg"`` for angles, ``"mm"`` for lengths."""
+        return tuple("deg" if u == "rad" else u for u in self.units)
+
+    def display_scale(self) -> FloatArray:
+        """Factor from internal to display units, shape ``(size,)``."""
+        return np.array([np.degrees(1.0) if u == "rad" else 1.0 for u in self.units])
+
+    def to_display(self, values: ArrayLike) -> FloatArray:
+        """Convert internal values (mm, rad) to display values (mm, deg), shape ``(..., size)``."""
+        return self.check_vector(values) * self.display_scale()
+
+    def from_display(self, values: ArrayLike) -> FloatArray:
+        """Convert display values (mm, deg) to internal values (mm, rad), shape ``(..., size)``."""
+        return self.check_vector(values) / self.display_scale()

@@ -1,0 +1,54 @@
+"""Generic first-order compensation, eqs. (29)-(33), exercised on the planar mechanism."""
+
+import numpy as np
+import pytest
+
+from pkmcal import PkmcalError, compensate_approximate, predicted_pose_error
+from pkmcal.planar import (
+    TABLE2_ERRORS,
+    PlanarGeometry,
+    PlanarModel,
+    forward_complete,
+    forward_simplified,
+    inverse_simplified,
+)
+
+NOMINAL = PlanarGeometry()
+Q = np.radians(np.linspace(-45, 45, 31))
+X_T = forward_simplified(Q, NOMINAL.simplified())
+
+
+def test_zero_errors_give_the_nominal_inverse() -> None:
+    q = compensate_approximate(PlanarModel(NOMINAL, 100.0), X_T[:, None], np.zeros(9))
+    np.testing.assert_allclose(q[:, 0], inverse_simplified(X_T, NOMINAL.simplified()), atol=1e-15)
+
+
+@pytest.mark.parametrize("h", [0.0, 200.0])
+def test_remaining_error_is_second_order_in_the_errors(h: float) -> None:
+    """With the true errors, what compensation leaves is the linearisation: it scales with the square."""
+    remaining = []
+    for scale in (1.0, 0.5, 0.25):
+        dk = scale * TABLE2_ERRORS
+        real = NOMINAL.perturbed(dk)
+        q = compensate_approximate(PlanarModel(NOMINAL, h), X_T[:, None], dk)[:, 0]
+        none = np.max(np.abs(forward_complete(Q, real, h).x - X_T))
+        err = np.max(np.abs(forward_complete(q, real, h).x - X_T))
+        assert err < 0.1 * none
+        remaining.append(err)
+    ratios = np.array(remaining[:-1]) / np.array(remaining[1:])
+    np.testing.assert_allclose(ratios, 4.0, rtol=0.1)
+
+
+def test_predicted_pose_error_is_first_order_exact() -> None:
+    dk = 1e-4 * TABLE2_ERRORS
+    real = NOMINAL.perturbed(dk)
+    dX = predicted_pose_error(PlanarModel(NOMINAL, 100.0), Q[:, None], dk)
+    true = forward_complete(Q, real, 100.0).as_array() - forward_complete(Q, NOMINAL, 100.0).as_array()
+    np.testing.assert_allclose(dX, true, rtol=1e-3, atol=1e-12)
+
+
+def test_wrong_shapes_are_errors() -> None:
+    with pytest.raises(PkmcalError, match="targets"):
+        compensate_approximate(PlanarModel(NOMINAL, 0.0), X_T, np.zeros(9))
+    with pytest.raises(PkmcalError, match="dk"):
+        compensate_approximate(PlanarModel(NOMINAL, 0.0), X_T[:, None], np.zeros(8))
