@@ -20,8 +20,8 @@ demo: $(VENV)/.installed
 	$(BIN)/pkmcal reproduce planar --out out/planar
 
 test: $(VENV)/.installed-test
-	$(BIN)/ruff check src tests bench
-	$(BIN)/ruff format --check src tests bench
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -m "not benchmark"
 
