@@ -1,6 +1,8 @@
 """pkmcal: geometric calibration of parallelogram-based parallel robots with their complete geometry."""
 
 from pkmcal.compensation import CompensableModel, compensate_approximate, predicted_pose_error
+from pkmcal.delta_calibration import Calibration, identify
+from pkmcal.delta_simplified import DeltaGeometry
 from pkmcal.errors import PkmcalError
 from pkmcal.identification import (
     Identifiability,
@@ -9,20 +11,29 @@ from pkmcal.identification import (
     global_sensitivity,
     identify_linear,
 )
+from pkmcal.measurements import Measurements, read_measurements, read_targets
 from pkmcal.params import ParameterLayout
+from pkmcal.robotfile import load_robot
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Calibration",
     "CompensableModel",
+    "DeltaGeometry",
     "Identifiability",
     "LinearIdentification",
+    "Measurements",
     "ParameterLayout",
     "PkmcalError",
     "__version__",
     "analyse_identifiability",
     "compensate_approximate",
     "global_sensitivity",
+    "identify",
     "identify_linear",
+    "load_robot",
     "predicted_pose_error",
+    "read_measurements",
+    "read_targets",
 ]

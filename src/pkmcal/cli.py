@@ -120,6 +120,225 @@ def _print_planar(summary: dict[str, Any], out: Path) -> None:
     console.print(f"wrote {out}/summary.json, errors.csv and {', '.join(summary['figures'])}")
 
 
+ROBOT_OPT = typer.Option("--robot", help="Robot file (TOML), see docs/formats.md.")
+
+
+def _command_record() -> dict[str, Any]:
+    from pkmcal import __version__
+
+    return {"pkmcal_version": __version__, "command": ["pkmcal", *sys.argv[1:]]}
+
+
+@app.command()
+def simulate(
+    robot: Annotated[Path, ROBOT_OPT],
+    out: Annotated[Path, typer.Option("--out", help="Measurement CSV to write.")],
+    poses: Annotated[int, typer.Option(help="Number of poses spread over the workspace.")] = 60,
+    errors_mm: Annotated[float, typer.Option(help="Std of the length and position errors (mm).")] = 0.3,
+    errors_deg: Annotated[float, typer.Option(help="Std of the actuator rotation errors (deg).")] = 0.03,
+    noise_mm: Annotated[float, typer.Option(help="Position measurement noise, std per axis (mm).")] = 0.01,
+    noise_deg: Annotated[
+        float, typer.Option(help="Orientation measurement noise, std per axis (deg).")
+    ] = 0.002,
+    seed: Annotated[int, typer.Option(help="Seed of errors, poses and noise.")] = 0,
+    truth: Annotated[Path | None, typer.Option(help="JSON file for the simulated errors.")] = None,
+    position_only: Annotated[bool, typer.Option(help="Leave the orientation columns out.")] = False,
+) -> None:
+    """Make a reproducible imperfect robot (51 complete errors) and its measurements."""
+    from pkmcal import delta, delta_calibration
+    from pkmcal.files import write_json
+    from pkmcal.measurements import write_measurements
+    from pkmcal.robotfile import load_robot, robot_to_dict
+
+    geometry = load_robot(robot)
+    rng = np.random.default_rng(seed)
+    dk = delta_calibration.random_errors(delta.COMPLETE_LAYOUT, errors_mm, errors_deg, rng)
+    q = delta_calibration.workspace_joints(geometry, poses, rng)
+    meas = delta_calibration.simulate_measurements(
+        geometry, dk, q, noise_mm, noise_deg, rng, position_only=position_only
+    )
+    lay = delta.COMPLETE_LAYOUT
+    shown = lay.to_display(dk)
+    record = {
+        "model": "complete",
+        "seed": seed,
+        "robot": robot_to_dict(geometry),
+        "poses": poses,
+        "errors_std": {"mm": errors_mm, "deg": errors_deg},
+        "noise": {"mm": noise_mm, "deg": noise_deg},
+        "position_only": position_only,
+        "parameters": [
+            {"name": n, "value": float(v), "unit": u}
+            for n, v, u in zip(lay.names, shown, lay.display_units, strict=True)
+        ],
+        **_command_record(),
+    }
+    write_measurements(out, meas)
+    if truth is not None:
+        write_json(truth, record)
+    console.print(
+        f"wrote {poses} poses to {out}" + ("" if truth is None else f" and the errors to {truth}"),
+        highlight=False,
+    )
+
+
+@app.command("identify")
+def identify_cmd(
+    robot: Annotated[Path, ROBOT_OPT],
+    measurements: Annotated[Path, typer.Option("--measurements", help="Measurement CSV.")],
+    out: Annotated[Path, typer.Option("--out", help="Calibration file (JSON) to write.")],
+    model: Annotated[
+        str, typer.Option(help="complete (51 errors) or simplified (classical, 33).")
+    ] = "complete",
+    sigma_mm: Annotated[float, typer.Option(help="Position measurement noise, std (mm).")] = 0.01,
+    sigma_deg: Annotated[float, typer.Option(help="Orientation measurement noise, std (deg).")] = 0.002,
+) -> None:
+    """Identify the robot's errors from measurements and write a calibration file."""
+    from pkmcal import delta_calibration
+    from pkmcal.files import write_json
+    from pkmcal.measurements import read_measurements
+    from pkmcal.robotfile import load_robot
+
+    if model not in delta_calibration.MODELS:
+        raise PkmcalError(f"--model must be one of {', '.join(delta_calibration.MODELS)}, got {model!r}")
+    geometry = load_robot(robot)
+    meas = read_measurements(measurements)
+    cal = delta_calibration.identify(
+        geometry,
+        meas,
+        model=model,
+        sigma_mm=sigma_mm,
+        sigma_deg=sigma_deg,
+    )
+    info = dict(cal.info) | _command_record()
+    write_json(out, info)
+    _print_calibration(info, out)
+
+
+def _print_calibration(info: dict[str, Any], out: Path) -> None:
+    mode = "positions only" if info["position_only"] else "full pose"
+    console.print(
+        f"[bold]{info['model']} model[/bold], {mode}, {info['n_poses']} poses: "
+        f"rank {info['rank']} of {info['n_parameters']}, condition number {info['condition_number']:.3g}, "
+        f"sigma0 {info['sigma0']:.3g}",
+        highlight=False,
+    )
+    table = Table(title="identified parameters (non-identifiable ones are absorbed into the base)")
+    for col in ("parameter", "value", "std", "unit", "identified as"):
+        table.add_column(col, justify="right" if col in ("value", "std") else "left")
+    combos = info["combinations"]
+    for p in info["parameters"]:
+        if p["identifiable"]:
+            table.add_row(
+                p["name"], f"{p['value']:.5g}", f"{p['std']:.2g}", p["unit"], combos.get(p["name"], "")
+            )
+    console.print(table)
+    if info["unidentifiable"]:
+        console.print(
+            f"not identifiable from these data: {', '.join(info['unidentifiable'])}", highlight=False
+        )
+    for when in ("before", "after"):
+        r = info["residuals"][when]
+        text = (
+            f"residuals {when}: position RMS {r['position_rms_mm']:.4g} mm, max {r['position_max_mm']:.4g} mm"
+        )
+        if "orientation_rms_deg" in r:
+            text += f"; orientation RMS {r['orientation_rms_deg']:.4g} deg,"
+            text += f" max {r['orientation_max_deg']:.4g} deg"
+        console.print(text, highlight=False)
+    console.print(f"wrote {out}", highlight=False)
+
+
+@app.command()
+def compensate(
+    robot: Annotated[Path, ROBOT_OPT],
+    calibration: Annotated[Path, typer.Option("--calibration", help="Calibration file from identify.")],
+    targets: Annotated[Path, typer.Option("--targets", help="Target CSV x,y,z (mm, base frame).")],
+    out: Annotated[Path, typer.Option("--out", help="Joint CSV q1,q2,q3 (deg) to write.")],
+) -> None:
+    """Corrected joints for TCP targets (the robot file's tool: a tool change needs no new calibration)."""
+    import json
+
+    from pkmcal.delta_calibration import calibration_from_dict
+    from pkmcal.measurements import read_targets, write_joints
+    from pkmcal.robotfile import load_robot
+
+    geometry = load_robot(robot)
+    try:
+        data = json.loads(calibration.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise PkmcalError(f"cannot read calibration file {calibration}: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise PkmcalError(f"calibration file {calibration} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise PkmcalError(f"calibration file {calibration} must hold a JSON object")
+    cal = calibration_from_dict(data, source=str(calibration))
+    cal.check_robot(geometry)
+    x = read_targets(targets)
+    try:
+        q = cal.compensate(x, geometry)
+    except PkmcalError as exc:
+        raise PkmcalError(f"{targets}: {exc}") from exc
+    write_joints(out, q)
+    console.print(f"wrote {q.shape[0]} joint rows to {out} ({cal.model} model)", highlight=False)
+
+
+@reproduce_app.command("delta")
+def reproduce_delta(
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/delta"),
+    seed: Annotated[int, typer.Option(help="Seed of errors, poses and noise.")] = 0,
+    poses: Annotated[int, typer.Option(help="Identification poses.")] = 60,
+    noise_mm: Annotated[float, typer.Option(help="Position noise, std per axis (mm).")] = 0.01,
+    noise_deg: Annotated[float, typer.Option(help="Orientation noise, std per axis (deg).")] = 0.002,
+    errors_mm: Annotated[float, typer.Option(help="Std of the length and position errors (mm).")] = 0.3,
+    errors_deg: Annotated[float, typer.Option(help="Std of the actuator rotation errors (deg).")] = 0.03,
+) -> None:
+    """The paper's comparison on the Delta: no, classical and improved calibration at several tools."""
+    from pkmcal.delta_study import DeltaStudyConfig, run_delta_study, study_summary
+    from pkmcal.files import ensure_dir, write_json
+    from pkmcal.plots import error_histogram_figure, save_figure, workspace_error_figure
+
+    cfg = DeltaStudyConfig(
+        seed=seed,
+        poses=poses,
+        noise_mm=noise_mm,
+        noise_deg=noise_deg,
+        errors_mm=errors_mm,
+        errors_deg=errors_deg,
+    )
+    with console.status("simulating, identifying and evaluating the Delta..."):
+        result = run_delta_study(cfg)
+    summary = study_summary(result)
+    ensure_dir(out)
+    figures = []
+    for h, per in result.errors.items():
+        name = f"workspace_h{h:g}.png"
+        measured = " (the measured tool)" if h == -cfg.geometry.tcp[2] else ""
+        title = f"Delta, TCP error over the workspace, tool h = {h:g} mm{measured}"
+        save_figure(workspace_error_figure(result.targets[h], per, title), out / name)
+        figures.append(name)
+    hist = {f"h = {h:g} mm": per for h, per in result.errors.items()}
+    save_figure(error_histogram_figure(hist, "Delta, TCP error after compensation"), out / "histograms.png")
+    figures.append("histograms.png")
+    summary["figures"] = figures
+    write_json(out / "summary.json", summary)
+    _print_evaluation(summary)
+    console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
+
+
+def _print_evaluation(summary: dict[str, Any]) -> None:
+    ranks = ", ".join(f"{k} {v['rank']}/{v['n_parameters']}" for k, v in summary["identification"].items())
+    console.print(f"[bold]delta[/bold]: ranks {ranks}", highlight=False)
+    ev = Table(title="TCP error after compensation, max / RMS (mm)")
+    ev.add_column("tool h (mm)")
+    strategies = list(next(iter(summary["evaluation"].values())))
+    for s in strategies:
+        ev.add_column(s, justify="right")
+    for h, per in summary["evaluation"].items():
+        ev.add_row(h, *(f"{per[s]['max_abs_mm']:.4f} / {per[s]['rms_mm']:.4f}" for s in strategies))
+    console.print(ev)
+
+
 def main() -> None:
     """Console entry point: turns :class:`PkmcalError` into a message on stderr and exit code 2.
 

@@ -190,6 +190,38 @@ def rod_ends(q: FloatArray, p: DeltaParts) -> tuple[FloatArray, FloatArray]:
     return A, dA
 
 
+def virtual_rod_errors(geometry: DeltaGeometry, dk: ArrayLike | None = None) -> FloatArray:
+    """The classical 33 errors that approximate the complete errors ``dk``: the mid-line of each pair.
+
+    Per chain: ``q0_i, axis_v, axis_z`` = the ``u_i, v_i, z`` components of ``dbeta_i``; ``LA_i`` = the mean
+    of ``a_i1_y, a_i2_y``; ``LB_i`` = the mean rod error; ``b_i`` = the mean plate point error; no actuator
+    centre error. Exact for perfect parallelograms without arm-frame ``x, z`` errors, and otherwise a
+    starting point for Newton (:func:`forward_complete`, :func:`inverse_complete`) that knows the reach of
+    the robot with its errors.
+
+    Returns
+    -------
+    dk_S : ndarray, shape (33,)
+        In the order of :data:`pkmcal.delta_simplified.CLASSICAL_LAYOUT`.
+    """
+    e = _check_dk(dk)
+    u, v = _frames()
+    blocks = e[:_BETA0].reshape(3, 2, _ROD_BLOCK)
+    beta = e[_BETA0:].reshape(3, 3)
+    lay = simplified.CLASSICAL_LAYOUT
+    out = np.zeros(lay.size)
+    for i in range(3):
+        n = i + 1
+        out[lay.index(f"q0_{n}")] = beta[i] @ u[i]
+        out[lay.index(f"axis{n}_v")] = beta[i] @ v[i]
+        out[lay.index(f"axis{n}_z")] = beta[i, 2]
+        out[lay.index(f"LA_{n}")] = blocks[i, :, 4].mean()
+        out[lay.index(f"LB_{n}")] = blocks[i, :, 6].mean()
+        for c, name in enumerate("xyz"):
+            out[lay.index(f"b{n}{name}")] = blocks[i, :, c].mean()
+    return out
+
+
 @dataclass(frozen=True)
 class DeltaPose:
     """Complete poses of the Delta.
@@ -249,7 +281,7 @@ def forward_complete(
     """
     qa = _batch(q, "joint values q")
     p = parts(geometry, dk)
-    x0 = simplified.forward_simplified(qa, geometry)
+    x0 = simplified.forward_simplified(qa, geometry, virtual_rod_errors(geometry, dk))
     A, _ = rod_ends(qa, p)
     R0 = np.broadcast_to(np.eye(3), (qa.shape[0], 3, 3))
     sol = rodplate.solve_forward(A, p.b, p.lengths, p.tool, x0, R0, tol=tol)
@@ -265,8 +297,9 @@ def inverse_complete(
 ) -> DeltaPose:
     """Complete inverse position relationship ``IPR_C``: TCP position to joints and plate rotation.
 
-    Newton on ``(q, alpha)`` for the six rod equations, started from the nominal simplified inverse
-    (working mode: elbows outward, plate below the base).
+    Newton on ``(q, alpha)`` for the six rod equations, started from the simplified inverse of the
+    virtual-rod approximation of the errors (:func:`virtual_rod_errors`; working mode: elbows outward, plate
+    below the base).
 
     Parameters
     ----------
@@ -282,7 +315,7 @@ def inverse_complete(
     """
     xa = _batch(x, "TCP targets x")
     p = parts(geometry, dk)
-    q0 = simplified.inverse_simplified(xa, geometry)
+    q0 = simplified.inverse_simplified(xa, geometry, virtual_rod_errors(geometry, dk))
     R0 = np.broadcast_to(np.eye(3), (xa.shape[0], 3, 3))
     sol = rodplate.solve_inverse(lambda qq: rod_ends(qq, p), p.b, p.lengths, p.tool, xa, q0, R0, tol=tol)
     return DeltaPose(tcp=xa.copy(), R=sol.R, q=sol.q, iterations=sol.iterations)

@@ -21,6 +21,7 @@ STRATEGY_STYLE: dict[str, dict[str, str]] = {
     "none": {"color": "tab:red", "label": "no calibration"},
     "classical": {"color": "tab:blue", "label": "classical calibration (virtual rods)"},
     "improved": {"color": "tab:green", "label": "improved calibration (paper, first order)"},
+    "improved_position_only": {"color": "tab:olive", "label": "improved, positions only"},
 }
 
 
@@ -71,3 +72,59 @@ def save_figure(fig: Figure, path: Path, dpi: int = 120) -> None:
         write_with(path, lambda fh: fig.savefig(fh, format="png", dpi=dpi), binary=True)
     finally:
         plt.close(fig)
+
+
+def workspace_error_figure(targets: FloatArray, errors: Mapping[str, FloatArray], title: str) -> Figure:
+    """TCP error over the workspace: one panel per strategy, targets seen from above, colour = error.
+
+    Parameters
+    ----------
+    targets : ndarray, shape (K, 3)
+        TCP targets (mm), base frame.
+    errors : mapping of str to ndarray, shape (K,)
+        TCP position error norm (mm) per strategy.
+    """
+    names = list(errors)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4.4), constrained_layout=True)
+    axes = np.atleast_1d(axes)
+    for ax, name in zip(axes, names, strict=True):
+        err = errors[name]
+        sc = ax.scatter(targets[:, 0], targets[:, 1], c=err, s=12, cmap="viridis", vmin=0.0)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        style = STRATEGY_STYLE.get(name, {"label": name})
+        ax.set_title(
+            f"{style['label']}\nmax {np.max(err):.3g} mm, RMS {np.sqrt(np.mean(err**2)):.3g} mm", fontsize=9
+        )
+        fig.colorbar(sc, ax=ax, label="TCP position error (mm)", shrink=0.8)
+    fig.suptitle(title)
+    return fig
+
+
+def error_histogram_figure(errors: Mapping[str, Mapping[str, FloatArray]], title: str) -> Figure:
+    """Histograms of the TCP error, one panel per tool length, one colour per strategy (log scale in mm).
+
+    Parameters
+    ----------
+    errors : mapping
+        ``errors[tool label][strategy]``: TCP position error norm (mm), shape (K,).
+    """
+    tools = list(errors)
+    fig, axes = plt.subplots(len(tools), 1, figsize=(7.5, 2.3 * len(tools) + 0.8), constrained_layout=True)
+    axes = np.atleast_1d(axes)
+    every = np.concatenate([e for per in errors.values() for e in per.values()])
+    lo = max(float(np.min(every[every > 0])), 1e-6) if np.any(every > 0) else 1e-6
+    bins = np.geomspace(lo, max(float(np.max(every)), lo * 10), 60)
+    for ax, tool in zip(axes, tools, strict=True):
+        for name, err in errors[tool].items():
+            style = STRATEGY_STYLE.get(name, {"color": "black", "label": name})
+            ax.hist(np.maximum(err, lo), bins=bins, color=style["color"], alpha=0.55, label=style["label"])
+        ax.set_xscale("log")
+        ax.set_ylabel("targets")
+        ax.set_title(f"tool {tool}", fontsize=9)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("TCP position error (mm, log scale)")
+    fig.suptitle(title)
+    return fig

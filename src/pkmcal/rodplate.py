@@ -78,12 +78,28 @@ class PlatePose:
     iterations: np.ndarray
 
 
-def _check_step(J: FloatArray, index: np.ndarray, what: str) -> None:
+def _check_singular(J: FloatArray, index: np.ndarray, what: str) -> None:
+    """Raise where the Newton matrices ``J`` (shape (n, 6, 6)) are singular (condition number test)."""
+    if J.shape[0] == 0:
+        return
     cond = np.linalg.cond(J)
     bad = ~np.isfinite(cond) | (cond > SINGULAR_COND)
     if np.any(bad):
-        k = int(index[np.argmax(bad)])
-        raise PkmcalError(f"{what}: singular pose at pose {k} (condition number {cond[np.argmax(bad)]:.3g})")
+        k = int(np.argmax(bad))
+        raise PkmcalError(f"{what}: singular pose at pose {int(index[k])} (condition number {cond[k]:.3g})")
+
+
+def _newton_step(J: FloatArray, f: FloatArray, index: np.ndarray, what: str) -> FloatArray:
+    """Solve ``J step = -f`` for a batch; a singular matrix is reported with its pose index."""
+    try:
+        step = np.linalg.solve(J, -f[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        _check_singular(J, index, what)
+        raise PkmcalError(f"{what}: singular Newton matrix") from None
+    if not np.all(np.isfinite(step)):
+        _check_singular(J, index, what)
+        raise PkmcalError(f"{what}: Newton step is not finite")
+    return step
 
 
 def _length_residual(A: FloatArray, B: FloatArray, lengths: FloatArray) -> FloatArray:
@@ -133,15 +149,17 @@ def solve_forward(
         Aa = A[active]
         res = _length_residual(Aa, B, lengths)
         done = np.max(np.abs(res), axis=1) <= tol
-        active, B, Aa = active[~done], B[~done], Aa[~done]
+        J = pose_jacobian(Aa, B, C[active])
+        if np.any(done):
+            # Singularity is judged once, at the solution (the condition number costs an SVD).
+            _check_singular(J[done], active[done], "forward complete model")
+        active, B, Aa, J = active[~done], B[~done], Aa[~done], J[~done]
         if active.size == 0:
             return PlatePose(C=C, R=R, iterations=iters)
         if np.all(iters[active] >= max_iter):
             break
         f = 0.5 * (np.sum((B - Aa) ** 2, axis=-1) - lengths**2)
-        J = pose_jacobian(Aa, B, C[active])
-        _check_step(J, active, "forward complete model")
-        step = np.linalg.solve(J, -f[..., None])[..., 0]
+        step = _newton_step(J, f, active, "forward complete model")
         C[active] += step[:, :3]
         R[active] = rotation_matrix(step[:, 3:]) @ R[active]
         iters[active] += 1
@@ -210,19 +228,20 @@ def solve_inverse(
         B = plate_points(C[active], R[active], b, t)
         res = _length_residual(A, B, lengths)
         done = np.max(np.abs(res), axis=1) <= tol
+        e = B - A
+        Jq = -np.einsum("nmi,nmij->nmj", e, dA)
+        Ja = np.cross(B - C[active][:, None, :], e)
+        J = np.concatenate([Jq, Ja], axis=-1)
+        if np.any(done):
+            _check_singular(J[done], active[done], "inverse complete model")
         keep = ~done
-        active, A, dA, B = active[keep], A[keep], dA[keep], B[keep]
+        active, e, J = active[keep], e[keep], J[keep]
         if active.size == 0:
             return InversePose(q=q, R=R, iterations=iters)
         if np.all(iters[active] >= max_iter):
             break
-        e = B - A
         f = 0.5 * (np.sum(e**2, axis=-1) - lengths**2)
-        Jq = -np.einsum("nmi,nmij->nmj", e, dA)
-        Ja = np.cross(B - C[active][:, None, :], e)
-        J = np.concatenate([Jq, Ja], axis=-1)
-        _check_step(J, active, "inverse complete model")
-        step = np.linalg.solve(J, -f[..., None])[..., 0]
+        step = _newton_step(J, f, active, "inverse complete model")
         q[active] += step[:, :n_q]
         R[active] = rotation_matrix(step[:, n_q:]) @ R[active]
         iters[active] += 1
@@ -232,5 +251,5 @@ def solve_inverse(
     k = int(np.argmax(worst))
     raise PkmcalError(
         f"inverse complete model did not converge at target {int(active[k])} after {max_iter} Newton "
-        f"iterations (rod length residual {worst[k]:.3g} mm > {tol:g} mm)"
+        f"iterations (rod length residual {worst[k]:.3g} mm > {tol:g} mm): the target may be out of reach"
     )

@@ -1,0 +1,254 @@
+"""simulate -> identify -> compensate on the command line, full pose and position only, and a tool change."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pkmcal import delta
+from pkmcal.delta_calibration import workspace_joints
+from pkmcal.delta_simplified import DeltaGeometry
+from pkmcal.measurements import write_targets
+from pkmcal.robotfile import robot_to_toml
+
+
+def pkmcal(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-c", "from pkmcal.cli import main; main()", *map(str, args)]
+    return subprocess.run(cmd, capture_output=True, text=True, check=False)
+
+
+def ok(*args: str | Path) -> str:
+    proc = pkmcal(*args)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("delta")
+    robot = d / "robot.toml"
+    robot.write_text(robot_to_toml(DeltaGeometry()))
+    ok(
+        "simulate",
+        "--robot",
+        robot,
+        "--poses",
+        "60",
+        "--seed",
+        "11",
+        "--noise-mm",
+        "0.01",
+        "--noise-deg",
+        "0.002",
+        "--out",
+        d / "meas.csv",
+        "--truth",
+        d / "truth.json",
+    )
+    ok(
+        "simulate",
+        "--robot",
+        robot,
+        "--poses",
+        "60",
+        "--seed",
+        "11",
+        "--noise-mm",
+        "0.01",
+        "--noise-deg",
+        "0.002",
+        "--out",
+        d / "meas_pos.csv",
+        "--position-only",
+    )
+    return {
+        "dir": d,
+        "robot": robot,
+        "meas": d / "meas.csv",
+        "meas_pos": d / "meas_pos.csv",
+        "truth": d / "truth.json",
+    }
+
+
+def tcp_errors(
+    files: dict[str, Path], calib: Path, tcp: tuple[float, float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """TCP error norms (mm) of the real robot at 80 targets, with and without the calibration."""
+    d = files["dir"]
+    truth = json.loads(files["truth"].read_text())
+    dk = delta.COMPLETE_LAYOUT.from_display(np.array([p["value"] for p in truth["parameters"]]))
+    g = replace(DeltaGeometry(), tcp=tcp)
+    robot = d / f"robot_{tcp[2]:g}.toml"
+    robot.write_text(robot_to_toml(g))
+    q_nom = workspace_joints(g, 80, np.random.default_rng(5))
+    x_t = delta.forward_complete(q_nom, g).tcp
+    write_targets(d / "targets.csv", x_t)
+    ok(
+        "compensate",
+        "--robot",
+        robot,
+        "--calibration",
+        calib,
+        "--targets",
+        d / "targets.csv",
+        "--out",
+        d / "j.csv",
+    )
+    q = np.radians(np.loadtxt(d / "j.csv", delimiter=",", skiprows=1))
+    assert q.shape == (80, 3)
+    after = np.linalg.norm(delta.forward_complete(q, g, dk).tcp - x_t, axis=1)
+    before = np.linalg.norm(delta.forward_complete(q_nom, g, dk).tcp - x_t, axis=1)
+    return before, after
+
+
+def test_full_pose_round_trip_and_tool_change(simulated: dict[str, Path]) -> None:
+    calib = simulated["dir"] / "calib.json"
+    out = ok(
+        "identify",
+        "--robot",
+        simulated["robot"],
+        "--measurements",
+        simulated["meas"],
+        "--out",
+        calib,
+        "--sigma-mm",
+        "0.01",
+        "--sigma-deg",
+        "0.002",
+    )
+    info = json.loads(calib.read_text())
+    assert info["model"] == "complete" and not info["position_only"]
+    assert info["rank"] == 42 and info["n_parameters"] == 51 and len(info["parameters"]) == 51
+    assert {p["name"] for p in info["parameters"] if not p["identifiable"]} == set(info["unidentifiable"])
+    assert 0.7 < info["sigma0"] < 1.5
+    assert (
+        info["residuals"]["after"]["position_rms_mm"] < 0.015 < info["residuals"]["before"]["position_rms_mm"]
+    )
+    assert "rank 42 of 51" in out
+    for tcp, bound in (((0.0, 0.0, -100.0), 0.05), ((0.0, 0.0, -350.0), 0.1), ((40.0, 0.0, -200.0), 0.1)):
+        before, after = tcp_errors(simulated, calib, tcp)
+        assert before.max() > 1.0
+        assert after.max() < bound, (tcp, after.max())
+
+
+def test_position_only_round_trip(simulated: dict[str, Path]) -> None:
+    calib = simulated["dir"] / "calib_pos.json"
+    ok("identify", "--robot", simulated["robot"], "--measurements", simulated["meas_pos"], "--out", calib)
+    info = json.loads(calib.read_text())
+    assert info["position_only"] and info["rank"] == 38
+    before, after = tcp_errors(simulated, calib, (0.0, 0.0, -100.0))
+    assert after.max() < 0.05 < 1.0 < before.max()
+    # Positions at one tool do not pin the plate tilt down: a tool change is not compensated.
+    _, far = tcp_errors(simulated, calib, (0.0, 0.0, -350.0))
+    assert far.max() > 0.3
+
+
+def test_classical_model_fails_the_tool_change(simulated: dict[str, Path]) -> None:
+    calib = simulated["dir"] / "calib_cls.json"
+    ok(
+        "identify",
+        "--robot",
+        simulated["robot"],
+        "--measurements",
+        simulated["meas"],
+        "--out",
+        calib,
+        "--model",
+        "simplified",
+    )
+    info = json.loads(calib.read_text())
+    assert info["model"] == "simplified" and info["n_parameters"] == 33 and info["rank"] == 24
+    _, at_measured = tcp_errors(simulated, calib, (0.0, 0.0, -100.0))
+    _, far = tcp_errors(simulated, calib, (0.0, 0.0, -350.0))
+    assert far.max() > 5 * at_measured.max()
+
+
+def test_command_line_errors(simulated: dict[str, Path], tmp_path: Path) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text("q1,q2,q3,x,y\n1,2,3,4,5\n")
+    proc = pkmcal(
+        "identify", "--robot", simulated["robot"], "--measurements", bad, "--out", tmp_path / "c.json"
+    )
+    assert proc.returncode == 2 and "missing: z" in proc.stderr and "bad.csv" in proc.stderr
+    assert not (tmp_path / "c.json").exists()
+    proc = pkmcal(
+        "identify",
+        "--robot",
+        simulated["robot"],
+        "--measurements",
+        simulated["meas"],
+        "--out",
+        tmp_path / "c.json",
+        "--model",
+        "quadratic",
+    )
+    assert proc.returncode == 2 and "--model must be one of complete, simplified" in proc.stderr
+    few = tmp_path / "few.csv"
+    few.write_text("\n".join(simulated["meas"].read_text().splitlines()[:5]) + "\n")
+    proc = pkmcal(
+        "identify", "--robot", simulated["robot"], "--measurements", few, "--out", tmp_path / "c.json"
+    )
+    assert proc.returncode == 2 and "too few measurements" in proc.stderr
+    other = tmp_path / "other.toml"
+    other.write_text(robot_to_toml(DeltaGeometry(arm_length=510.0)))
+    ok(
+        "identify",
+        "--robot",
+        simulated["robot"],
+        "--measurements",
+        simulated["meas"],
+        "--out",
+        tmp_path / "c.json",
+    )
+    targets = tmp_path / "t.csv"
+    targets.write_text("x,y,z\n0,0,-1000\n")
+    proc = pkmcal(
+        "compensate",
+        "--robot",
+        other,
+        "--calibration",
+        tmp_path / "c.json",
+        "--targets",
+        targets,
+        "--out",
+        tmp_path / "j.csv",
+    )
+    assert proc.returncode == 2 and "only the tool (tcp) may change" in proc.stderr
+    targets.write_text("x,y,z\n0,0,-1000\n0,0,-4000\n")
+    proc = pkmcal(
+        "compensate",
+        "--robot",
+        simulated["robot"],
+        "--calibration",
+        tmp_path / "c.json",
+        "--targets",
+        targets,
+        "--out",
+        tmp_path / "j.csv",
+    )
+    assert proc.returncode == 2 and "out of reach" in proc.stderr
+    assert not (tmp_path / "j.csv").exists()
+
+
+def test_reproduce_delta(tmp_path: Path) -> None:
+    out = tmp_path / "delta"
+    ok("reproduce", "delta", "--out", out)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["mechanism"] == "delta" and s["rank"] == 42
+    assert {k: v["rank"] for k, v in s["identification"].items()} == {
+        "classical": 24,
+        "improved": 42,
+        "improved_position_only": 38,
+    }
+    ev = s["evaluation"]
+    assert set(ev) == {"0", "100", "250", "400"}
+    for h, per in ev.items():
+        assert per["improved"]["max_abs_mm"] < 0.1 * per["none"]["max_abs_mm"]
+        if h != "100":  # away from the measured tool the classical model cannot follow
+            assert per["improved"]["max_abs_mm"] < 0.1 * per["classical"]["max_abs_mm"]
+    for name in s["figures"]:
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
