@@ -1,6 +1,12 @@
 """pkmcal: geometric calibration of parallelogram-based parallel robots with their complete geometry."""
 
-from pkmcal.compensation import CompensableModel, compensate_approximate, predicted_pose_error
+from pkmcal.compensation import (
+    CompensableModel,
+    compensate_approximate,
+    compensate_exact,
+    predicted_pose_error,
+    tcp_standard_deviation,
+)
 from pkmcal.delta_calibration import Calibration, identify
 from pkmcal.delta_simplified import DeltaGeometry
 from pkmcal.errors import PkmcalError
@@ -29,6 +35,7 @@ __all__ = [
     "__version__",
     "analyse_identifiability",
     "compensate_approximate",
+    "compensate_exact",
     "global_sensitivity",
     "identify",
     "identify_linear",
@@ -36,4 +43,5 @@ __all__ = [
     "predicted_pose_error",
     "read_measurements",
     "read_targets",
+    "tcp_standard_deviation",
 ]

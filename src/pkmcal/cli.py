@@ -54,7 +54,9 @@ def reproduce_planar(
         result_more = run_planar_study(more)
     summary = study_summary(result)
     summary["more_data"] = {
-        k: v for k, v in study_summary(result_more).items() if k in ("noise", "configurations", "evaluation")
+        k: v
+        for k, v in study_summary(result_more).items()
+        if k in ("noise", "configurations", "evaluation", "floor_mm")
     }
     ensure_dir(out)
     q_deg = np.degrees(result.q_eval)
@@ -66,7 +68,7 @@ def reproduce_planar(
             f"{summary['configurations']['identification']} configurations, "  # type: ignore[index]
             f"noise {noise_mm:g} mm / {noise_deg:g} deg, seed {seed}"
         )
-        save_figure(strategy_error_figure(q_deg, result.errors[h], title), out / name)
+        save_figure(strategy_error_figure(q_deg, result.errors[h], title, floor=result.floor[h]), out / name)
         figures.append(name)
     h7 = max(more.h_evaluation)
     name = f"fig7_h{h7:g}_more_data.png"
@@ -75,7 +77,9 @@ def reproduce_planar(
         f"{summary['more_data']['configurations']['identification']} configurations, "  # type: ignore[index]
         f"noise {FIG7_NOISE:g} mm / {FIG7_NOISE:g} deg, seed {seed}"
     )
-    save_figure(strategy_error_figure(q_deg, result_more.errors[h7], title), out / name)
+    save_figure(
+        strategy_error_figure(q_deg, result_more.errors[h7], title, floor=result_more.floor[h7]), out / name
+    )
     figures.append(name)
     summary["figures"] = figures
 
@@ -117,6 +121,15 @@ def _print_planar(summary: dict[str, Any], out: Path) -> None:
                 h + block, *(f"{per[s]['max_abs_mm']:.4f} / {per[s]['rms_mm']:.4f}" for s in strategies)
             )
     console.print(ev)
+    floors = ", ".join(f"h = {h} mm: {v:.4f}" for h, v in summary["floor_mm"].items())
+    console.print(f"predicted noise floor (1 sigma, max over poses, mm): {floors}", highlight=False)
+    nl = summary["nonlinear_identification"]
+    conv = nl["convergence"]
+    console.print(
+        f"nonlinear identification: {nl['n_free']} free parameters ({', '.join(nl['free'])}), "
+        f"{conv['evaluations']} evaluations, {conv['outer_iterations']} free-set rounds: {conv['message']}",
+        highlight=False,
+    )
     console.print(f"wrote {out}/summary.json, errors.csv and {', '.join(summary['figures'])}")
 
 

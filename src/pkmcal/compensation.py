@@ -40,8 +40,20 @@ class CompensableModel(Protocol):
         """``J_S^m(q, k_S)``, ``dq = J_S^m dx``, eq. (32); shape ``(N, n_q, n_op)``."""
         ...
 
-    def sensitivity_complete(self, q: FloatArray) -> FloatArray:
-        """``S_C(q, k_C)`` at the nominal geometry, eq. (21); shape ``(N, n_X, n)``."""
+    def sensitivity_complete(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
+        """``S_C(q, k_C + dk)``, eq. (21), at the nominal geometry by default; shape ``(N, n_X, n)``."""
+        ...
+
+    def forward_operational(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
+        """Operational coordinates of the exact model with errors ``dk``; ``(N, n_q) -> (N, n_op)``."""
+        ...
+
+    def inverse_complete(self, x: FloatArray, dk: FloatArray, q_start: FloatArray) -> FloatArray:
+        """Exact inverse of the model with errors ``dk``, Newton from ``q_start``; ``(N, n_op) -> (N, n_q)``.
+
+        Raises :class:`~pkmcal.errors.PkmcalError` for a target out of reach or a solver that did not
+        converge.
+        """
         ...
 
 
@@ -97,3 +109,61 @@ def compensate_approximate(model: CompensableModel, targets: ArrayLike, dk: Arra
     Jm = model.inverse_jacobian_simplified(q)
     dq = np.einsum("nij,nj->ni", Jm, dx)
     return q - dq
+
+
+def compensate_exact(model: CompensableModel, targets: ArrayLike, dk: ArrayLike) -> FloatArray:
+    """Corrected joints by the exact complete inverse of the identified model (Newton).
+
+    Starts from the paper's approximation (:func:`compensate_approximate`) and solves the complete
+    equations of the robot with errors ``dk`` exactly (to the model's Newton tolerance), so that the
+    identified model reaches the target; what is left is the identification error alone.
+
+    Parameters
+    ----------
+    model : CompensableModel
+    targets : array_like, shape (N, n_op)
+    dk : array_like, shape (n,)
+        Identified errors (complete vector).
+
+    Returns
+    -------
+    q : ndarray, shape (N, n_q)
+    """
+    dkv = model.layout.check_vector(dk, "dk")
+    x = np.asarray(targets, dtype=float)
+    q0 = compensate_approximate(model, x, dkv)
+    return model.inverse_complete(x, dkv, q0)
+
+
+def tcp_standard_deviation(
+    model: CompensableModel, q: ArrayLike, dk: ArrayLike, base: tuple[int, ...], covariance: ArrayLike
+) -> FloatArray:
+    """Predicted 1-sigma TCP error after compensation, from the covariance of the identified parameters.
+
+    After compensation the TCP error is, to first order, ``S_C,op(q) (dk_true - dk_identified)`` (the
+    operational rows), so its covariance is ``S_b C S_b^T`` with ``C = sigma^2 (S^T W S)^-1`` the
+    covariance of the identified base. This is the accuracy no method can beat with these data.
+
+    Parameters
+    ----------
+    model : CompensableModel
+        Nominal geometry and the tool at which to predict.
+    q : array_like, shape (N, n_q)
+        Joints at which the robot is used (the compensated ones).
+    dk : array_like, shape (n,)
+        Identified errors: where ``S_C`` is evaluated.
+    base : tuple of int
+        Indices of the identified parameters (the columns ``covariance`` refers to).
+    covariance : array_like, shape (b, b)
+
+    Returns
+    -------
+    sigma : ndarray, shape (N,)
+        ``sqrt(trace(S_b C S_b^T))`` over the operational rows (mm): the standard deviation of the
+        operational coordinate for a 1-dof mechanism, the RMS of the TCP position error norm for the Delta.
+    """
+    S = model.sensitivity_complete(np.asarray(q, dtype=float), model.layout.check_vector(dk, "dk"))
+    Sb = S[:, list(model.operational_rows), :][:, :, list(base)]
+    C = np.asarray(covariance, dtype=float)
+    var = np.einsum("nij,jk,nik->n", Sb, C, Sb)
+    return np.sqrt(np.maximum(var, 0.0))

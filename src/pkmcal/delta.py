@@ -293,6 +293,7 @@ def inverse_complete(
     geometry: DeltaGeometry,
     dk: ArrayLike | None = None,
     *,
+    q_start: ArrayLike | None = None,
     tol: float = rodplate.DEFAULT_TOL_MM,
 ) -> DeltaPose:
     """Complete inverse position relationship ``IPR_C``: TCP position to joints and plate rotation.
@@ -307,6 +308,8 @@ def inverse_complete(
         TCP targets (mm), base frame.
     geometry : DeltaGeometry
     dk : array_like, shape (51,), optional
+    q_start : array_like, shape (N, 3), optional
+        Starting joints (rad), for example the first-order compensation; the virtual-rod inverse by default.
 
     Raises
     ------
@@ -315,7 +318,12 @@ def inverse_complete(
     """
     xa = _batch(x, "TCP targets x")
     p = parts(geometry, dk)
-    q0 = simplified.inverse_simplified(xa, geometry, virtual_rod_errors(geometry, dk))
+    if q_start is None:
+        q0 = simplified.inverse_simplified(xa, geometry, virtual_rod_errors(geometry, dk))
+    else:
+        q0 = _batch(q_start, "starting joints q_start")
+        if q0.shape != xa.shape:
+            raise PkmcalError(f"q_start must have shape {xa.shape}, got {q0.shape}")
     R0 = np.broadcast_to(np.eye(3), (xa.shape[0], 3, 3))
     sol = rodplate.solve_inverse(lambda qq: rod_ends(qq, p), p.b, p.lengths, p.tool, xa, q0, R0, tol=tol)
     return DeltaPose(tcp=xa.copy(), R=sol.R, q=sol.q, iterations=sol.iterations)
@@ -429,6 +437,14 @@ class DeltaModel:
         """``J_S^m`` with the nominal geometry, ``(N, 3, 3)``."""
         return simplified.inverse_jacobian_simplified(q, self.geometry)
 
-    def sensitivity_complete(self, q: FloatArray) -> FloatArray:
-        """``S_C`` at the nominal geometry and this tool, ``(N, 6, 51)``."""
-        return sensitivity_complete(q, self.geometry)
+    def sensitivity_complete(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
+        """``S_C`` at the nominal geometry (plus ``dk``) and this tool, ``(N, 6, 51)``."""
+        return sensitivity_complete(q, self.geometry, dk)
+
+    def forward_operational(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
+        """TCP of the complete model with errors ``dk``, ``(N, 3) -> (N, 3)``."""
+        return forward_complete(q, self.geometry, dk).tcp
+
+    def inverse_complete(self, x: FloatArray, dk: FloatArray, q_start: FloatArray) -> FloatArray:
+        """Exact ``IPR_C`` of the model with errors ``dk`` from ``q_start``, ``(N, 3) -> (N, 3)``."""
+        return inverse_complete(x, self.geometry, dk, q_start=q_start).q

@@ -374,6 +374,60 @@ def sensitivity_simplified(q: ArrayLike, ks: ArrayLike) -> FloatArray:
     return np.stack([length * np.cos(th), np.sin(th)], axis=-1)[:, None, :]
 
 
+def inverse_complete(
+    x: ArrayLike,
+    geometry: PlanarGeometry,
+    h: float,
+    q_start: ArrayLike,
+    *,
+    tol: float = 1e-10,
+    max_iter: int = 30,
+) -> FloatArray:
+    """Exact complete inverse: the joint that puts the TCP x of the complete model at ``x``, by Newton.
+
+    ``dx/dq`` is the ``q0`` column of the complete sensitivity (``q`` and ``q0`` enter only as ``q + q0``).
+
+    Parameters
+    ----------
+    x : array_like, shape (N,)
+        Targets (mm).
+    geometry : PlanarGeometry
+    h : float
+        Tool length (mm).
+    q_start : array_like, shape (N,)
+        Starting joints (rad), e.g. the first-order compensation.
+    tol : float
+        Stop when ``|x(q) - x| <= tol`` (mm) for every target.
+
+    Raises
+    ------
+    PkmcalError
+        Where Newton does not converge in ``max_iter`` iterations (target out of reach) or the pose is
+        singular.
+    """
+    xt = _joints(x)
+    q = _joints(q_start).copy()
+    if q.shape != xt.shape:
+        raise PkmcalError(f"q_start must have shape {xt.shape}, got {q.shape}")
+    j_q0 = COMPLETE_LAYOUT.index("q0")
+    for _ in range(max_iter):
+        err = forward_complete(q, geometry, h).x - xt
+        if np.all(np.abs(err) <= tol):
+            return q
+        dxdq = sensitivity_complete(q, geometry, h)[:, 0, j_q0]
+        if np.any(np.abs(dxdq) < _SINGULAR_TOL * geometry.l1):
+            raise PkmcalError("planar complete inverse: singular pose (dx/dq = 0)")
+        q = q - err / dxdq
+    err = forward_complete(q, geometry, h).x - xt
+    k = int(np.argmax(np.abs(err)))
+    if abs(err[k]) <= tol:
+        return q
+    raise PkmcalError(
+        f"planar complete inverse did not converge for target x = {xt[k]:.6g} mm after {max_iter} Newton "
+        f"iterations (residual {err[k]:.3g} mm > {tol:g} mm): the target may be out of reach"
+    )
+
+
 @dataclass(frozen=True)
 class PlanarModel:
     """The planar mechanism with a fixed nominal geometry and tool, for generic compensation.
@@ -402,6 +456,18 @@ class PlanarModel:
         """Eq. (37) with nominal ``k_S``; shape ``(N, 1, 1)``."""
         return inverse_jacobian_simplified(np.asarray(q)[:, 0], self.geometry.simplified())[:, None, None]
 
-    def sensitivity_complete(self, q: FloatArray) -> FloatArray:
-        """Eq. (67) at the nominal geometry and this tool; shape ``(N, 3, 9)``."""
-        return sensitivity_complete(np.asarray(q)[:, 0], self.geometry, self.h)
+    def _geometry(self, dk: FloatArray | None) -> PlanarGeometry:
+        return self.geometry if dk is None else self.geometry.perturbed(dk)
+
+    def sensitivity_complete(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
+        """Eq. (67) at the nominal geometry (plus ``dk``) and this tool; shape ``(N, 3, 9)``."""
+        return sensitivity_complete(np.asarray(q)[:, 0], self._geometry(dk), self.h)
+
+    def forward_operational(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
+        """TCP x of the complete model with errors ``dk``; ``(N, 1) -> (N, 1)``."""
+        return forward_complete(np.asarray(q)[:, 0], self._geometry(dk), self.h).x[:, None]
+
+    def inverse_complete(self, x: FloatArray, dk: FloatArray, q_start: FloatArray) -> FloatArray:
+        """Exact inverse of the model with errors ``dk``; ``(N, 1) -> (N, 1)``."""
+        g = self._geometry(dk)
+        return inverse_complete(np.asarray(x)[:, 0], g, self.h, np.asarray(q_start)[:, 0])[:, None]

@@ -11,9 +11,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pkmcal.compensation import compensate_approximate
+from pkmcal.compensation import compensate_approximate, compensate_exact, tcp_standard_deviation
 from pkmcal.errors import PkmcalError
 from pkmcal.identification import LinearIdentification, global_sensitivity, identify_linear
+from pkmcal.nonlinear import NonlinearIdentification, identify_nonlinear
 from pkmcal.params import FloatArray
 from pkmcal.planar import (
     COMPLETE_LAYOUT,
@@ -30,8 +31,10 @@ from pkmcal.planar import (
     sensitivity_simplified,
 )
 
-#: Strategies compared, in plotting order.
-STRATEGIES = ("none", "classical", "improved")
+#: Strategies compared, in plotting order: no calibration, classical (virtual rod), the paper's improved
+#: method (first-order identification, approximated compensation), and nonlinear identification with
+#: exact compensation.
+STRATEGIES = ("none", "classical", "improved", "nonlinear")
 
 
 @dataclass(frozen=True)
@@ -96,10 +99,15 @@ class PlanarStudyResult:
         Complete model, full pose measurements.
     classical : LinearIdentification
         Simplified model ``k_S = [q0, l]``, measured x only.
+    nonlinear : NonlinearIdentification
+        Complete model fitted exactly, started from ``improved``.
     q_eval : ndarray, shape (K,)
         Evaluation joint values (rad).
     errors : dict
         ``errors[h][strategy]``: TCP x error (real minus target, mm), shape (K,).
+    floor : dict
+        ``floor[h]``: predicted 1-sigma TCP x error at each evaluation target (mm), shape (K,); zero for
+        noiseless data.
     """
 
     config: PlanarStudyConfig
@@ -107,8 +115,10 @@ class PlanarStudyResult:
     real: PlanarGeometry
     improved: LinearIdentification
     classical: LinearIdentification
+    nonlinear: NonlinearIdentification
     q_eval: FloatArray
     errors: dict[float, dict[str, FloatArray]]
+    floor: dict[float, FloatArray]
 
 
 def run_planar_study(config: PlanarStudyConfig | None = None) -> PlanarStudyResult:
@@ -157,26 +167,55 @@ def run_planar_study(config: PlanarStudyConfig | None = None) -> PlanarStudyResu
         ("mm",) * m,
     )
 
+    def residual(dk: FloatArray) -> FloatArray:
+        return (
+            X_meas - forward_complete(q_id, nominal.perturbed(dk), cfg.h_identification).as_array()
+        ).ravel()
+
+    def jacobian(dk: FloatArray) -> FloatArray:
+        return global_sensitivity(sensitivity_complete(q_id, nominal.perturbed(dk), cfg.h_identification))
+
+    nonlinear = identify_nonlinear(
+        residual,
+        jacobian,
+        COMPLETE_LAYOUT,
+        np.tile(w_sigma, m),
+        POSE_UNITS * m,
+        improved.full_vector(),
+        priority=PAPER_BASE_PRIORITY,
+    )
+
     q_eval = joint_grid(*cfg.q_range_deg, cfg.eval_step_deg)
     x_t = forward_simplified(q_eval, ks_nom)
     dk = improved.full_vector()
+    dk_nl = nonlinear.full_vector()
     ks_id = ks_nom + classical.full_vector()
+    noiseless = cfg.noise_mm == 0 and cfg.noise_deg == 0
     errors: dict[float, dict[str, FloatArray]] = {}
+    floor: dict[float, FloatArray] = {}
     for h in cfg.h_evaluation:
+        model = PlanarModel(nominal, h)
         joints = {
             "none": inverse_simplified(x_t, ks_nom),
             "classical": inverse_simplified(x_t, ks_id),
-            "improved": compensate_approximate(PlanarModel(nominal, h), x_t[:, None], dk)[:, 0],
+            "improved": compensate_approximate(model, x_t[:, None], dk)[:, 0],
+            "nonlinear": compensate_exact(model, x_t[:, None], dk_nl)[:, 0],
         }
         errors[h] = {s: forward_complete(joints[s], real, h).x - x_t for s in STRATEGIES}
+        sd = tcp_standard_deviation(
+            model, joints["nonlinear"][:, None], dk_nl, nonlinear.identifiability.base, nonlinear.covariance
+        )
+        floor[h] = np.zeros_like(sd) if noiseless else sd
     return PlanarStudyResult(
         config=cfg,
         nominal=nominal,
         real=real,
         improved=improved,
         classical=classical,
+        nonlinear=nonlinear,
         q_eval=q_eval,
         errors=errors,
+        floor=floor,
     )
 
 
@@ -191,9 +230,17 @@ def true_base_values(ident: LinearIdentification, errors: FloatArray) -> FloatAr
     return out
 
 
-def error_stats(err: FloatArray) -> dict[str, float]:
-    """``{"max_abs_mm", "rms_mm"}`` of a TCP error array (mm)."""
-    return {"max_abs_mm": float(np.max(np.abs(err))), "rms_mm": float(np.sqrt(np.mean(err**2)))}
+def error_stats(err: FloatArray, floor_mm: float | None = None) -> dict[str, float | None]:
+    """``{"max_abs_mm", "rms_mm"}`` of a TCP error array (mm), and ``ratio_to_floor`` given the floor.
+
+    ``ratio_to_floor`` is the maximum error over the maximum predicted 1-sigma floor (``None`` when the
+    floor is zero: noiseless data).
+    """
+    peak = float(np.max(np.abs(err)))
+    out: dict[str, float | None] = {"max_abs_mm": peak, "rms_mm": float(np.sqrt(np.mean(err**2)))}
+    if floor_mm is not None:
+        out["ratio_to_floor"] = peak / floor_mm if floor_mm > 0 else None
+    return out
 
 
 def _h_key(h: float) -> str:
@@ -256,7 +303,35 @@ def study_summary(result: PlanarStudyResult) -> dict[str, object]:
         k: imp[k] for k in ("unidentifiable", "condition_number", "sigma0", "n_parameters")
     }
     summary["classical_identification"] = cls
+    nl = result.nonlinear
+    summary["nonlinear_identification"] = nonlinear_summary(nl)
+    floor_max = {h: float(np.max(f)) for h, f in result.floor.items()}
+    summary["floor_mm"] = {_h_key(h): v for h, v in floor_max.items()}
     summary["evaluation"] = {
-        _h_key(h): {s: error_stats(e) for s, e in per.items()} for h, per in result.errors.items()
+        _h_key(h): {s: error_stats(e, floor_max[h]) for s, e in per.items()}
+        for h, per in result.errors.items()
     }
     return summary
+
+
+def nonlinear_summary(nl: NonlinearIdentification) -> dict[str, object]:
+    """JSON block of a nonlinear identification: free set, values, convergence."""
+    lay = nl.layout
+    scale = lay.display_scale()
+    conv = nl.convergence
+    return {
+        "method": "nonlinear",
+        "n_free": nl.identifiability.rank,
+        "free": list(nl.identifiability.base_names),
+        "held": list(nl.identifiability.unidentifiable),
+        "identified": {
+            lay.names[i]: {
+                "value": float(nl.base_values[k] * scale[i]),
+                "std": float(nl.base_std[k] * scale[i]),
+                "unit": lay.display_units[i],
+            }
+            for k, i in enumerate(nl.identifiability.base)
+        },
+        "sigma0": nl.sigma0,
+        "convergence": None if conv is None else conv.as_dict(),
+    }

@@ -22,6 +22,7 @@ STRATEGY_STYLE: dict[str, dict[str, str]] = {
     "classical": {"color": "tab:blue", "label": "classical calibration (virtual rods)"},
     "improved": {"color": "tab:green", "label": "improved calibration (paper, first order)"},
     "improved_position_only": {"color": "tab:olive", "label": "improved, positions only"},
+    "nonlinear": {"color": "tab:purple", "label": "nonlinear identification + exact compensation"},
 }
 
 
@@ -30,7 +31,8 @@ def strategy_error_figure(
     errors: Mapping[str, FloatArray],
     title: str,
     xlabel: str = "joint value q (deg)",
-    zoom_on: tuple[str, ...] = ("improved",),
+    zoom_on: tuple[str, ...] = ("improved", "nonlinear"),
+    floor: FloatArray | None = None,
 ) -> Figure:
     """TCP error against joint value, one curve per strategy, and a zoomed panel of the best strategies.
 
@@ -44,6 +46,8 @@ def strategy_error_figure(
     xlabel : str
     zoom_on : tuple of str
         Strategies drawn again in the lower panel, on their own scale.
+    floor : ndarray, shape (K,), optional
+        Predicted 1-sigma TCP error (mm): drawn in the lower panel as bands of +-1 and +-3 sigma.
     """
     fig, (ax, zoom) = plt.subplots(2, 1, figsize=(7.5, 7.0), sharex=True, constrained_layout=True)
     for name, err in errors.items():
@@ -51,6 +55,9 @@ def strategy_error_figure(
         ax.plot(q_deg, err, color=style["color"], label=style["label"], lw=1.8)
         if name in zoom_on:
             zoom.plot(q_deg, err, color=style["color"], label=style["label"], lw=1.8)
+    if floor is not None and np.any(floor > 0):
+        zoom.fill_between(q_deg, -3 * floor, 3 * floor, color="0.85", label="noise floor, +-3 sigma")
+        zoom.fill_between(q_deg, -floor, floor, color="0.65", label="noise floor, +-1 sigma")
     for a in (ax, zoom):
         a.axhline(0.0, color="0.5", lw=0.8)
         a.grid(True, alpha=0.3)

@@ -1,0 +1,299 @@
+"""Nonlinear identification: iterated least squares on the exact model (beyond the paper's first order).
+
+The paper identifies with one linear least-squares step at the nominal geometry (eq. 26). Here the exact
+model is fitted by ``scipy.optimize.least_squares`` with the analytic Jacobian (the exact sensitivity at
+the current geometry), started from the first-order solution.
+
+Which parameters are free. The base of the linear model is not the right set of free parameters for the
+exact one: at the nominal geometry (a perfect mechanism, a plate that never turns) some columns of the
+sensitivity are exactly dependent, e.g. ``a2x`` and ``b2x`` of the planar mechanism, but the exact model only
+has them as first-order equivalents (moving ``A2`` and ``B2`` together is not a symmetry once the plate
+turns, because ``B2`` moves in the plate frame). Fitting the linear base with the other parameters held at
+nominal therefore cannot fit noiseless data exactly. So the free set is chosen again at the current
+geometry: a parameter is freed when the data determine it, given the parameters already free, with a
+standard deviation below ``max_std`` (1 mm for lengths, 0.1 deg for angles by default). With
+noiseless data (tiny sigma) every parameter that has any effect is freed and the fit is exact; with real
+noise the directions the tilt makes only faintly visible stay at their current value instead of wandering
+to absurd values. The selection is repeated at the solution until it no longer changes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.optimize
+from numpy.typing import ArrayLike
+
+from pkmcal.errors import PkmcalError
+from pkmcal.identification import (
+    DEFAULT_RANK_TOL,
+    Identifiability,
+    LinearIdentification,
+    analyse_identifiability,
+)
+from pkmcal.params import FloatArray, ParameterLayout
+
+#: Default largest standard deviation (internal units) of a parameter freed in the nonlinear fit.
+DEFAULT_MAX_STD = {"mm": 1.0, "rad": float(np.radians(0.1))}
+#: Outer iterations (re-selections of the free set) before giving up.
+MAX_OUTER = 6
+
+
+@dataclass(frozen=True)
+class Convergence:
+    """How the nonlinear fit ended.
+
+    Attributes
+    ----------
+    outer_iterations : int
+        Number of free-set selections (each followed by a least-squares run).
+    evaluations : int
+        Residual evaluations, all runs together.
+    jacobians : int
+        Jacobian evaluations, all runs together.
+    cost : float
+        Final cost, half the sum of squared weighted residuals.
+    status : int
+        Status of the last ``least_squares`` run (1-4: converged; see SciPy).
+    message : str
+        Its message (why it stopped).
+    """
+
+    outer_iterations: int
+    evaluations: int
+    jacobians: int
+    cost: float
+    status: int
+    message: str
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready form."""
+        return {
+            "outer_iterations": self.outer_iterations,
+            "evaluations": self.evaluations,
+            "jacobians": self.jacobians,
+            "cost": self.cost,
+            "status": self.status,
+            "message": self.message,
+        }
+
+
+@dataclass(frozen=True)
+class NonlinearIdentification(LinearIdentification):
+    """Result of :func:`identify_nonlinear`: the interface of :class:`LinearIdentification` plus the fit.
+
+    ``identifiability.base`` is the free set at the solution, ``base_values`` the fitted values of those
+    parameters (no longer first-order combinations: the values of the exact model), ``covariance`` their
+    covariance from the Jacobian at the solution. Parameters outside the free set keep the value in ``dk``.
+    """
+
+    dk: FloatArray = field(default_factory=lambda: np.zeros(0))
+    convergence: Convergence | None = None
+
+    def full_vector(self) -> FloatArray:
+        """The identified errors, shape (n,): free parameters fitted, the others at their held value."""
+        return self.dk.copy()
+
+
+def select_free(
+    S_w: FloatArray,
+    layout: ParameterLayout,
+    max_std: dict[str, float],
+    *,
+    priority: Sequence[str] | None = None,
+    tol: float = DEFAULT_RANK_TOL,
+) -> tuple[int, ...]:
+    """Free set of the nonlinear fit at one geometry.
+
+    Parameters
+    ----------
+    S_w : ndarray, shape (M, n)
+        Weighted Jacobian (rows divided by their noise standard deviation).
+    layout : ParameterLayout
+    max_std : dict
+        Largest conditional standard deviation (internal units, by unit ``"mm"``/``"rad"``) for a freed
+        parameter.
+    priority, tol
+        Order of consideration and numerical rank tolerance, as :func:`analyse_identifiability`.
+
+    Returns
+    -------
+    tuple of int
+        Indices of the free parameters, in layout order.
+    """
+    ident = analyse_identifiability(S_w, layout, priority=priority, tol=tol)
+    # Consider the numerically independent columns first (in layout order), then the others.
+    order = list(ident.base) + [j for j in range(layout.size) if j not in ident.base]
+    basis: list[FloatArray] = []
+    chosen: list[int] = []
+    for j in order:
+        col = S_w[:, j]
+        norm = float(np.linalg.norm(col))
+        if norm == 0.0:
+            continue
+        v = col.copy()
+        for _ in range(2):
+            for b in basis:
+                v -= (b @ v) * b
+        res = float(np.linalg.norm(v))
+        # Conditional standard deviation of parameter j given those already chosen: 1 / |residual|.
+        if res > tol * norm and 1.0 / res < max_std[layout.units[j]]:
+            basis.append(v / res)
+            chosen.append(j)
+    return tuple(sorted(chosen))
+
+
+def identify_nonlinear(
+    residual: Callable[[FloatArray], FloatArray],
+    jacobian: Callable[[FloatArray], FloatArray],
+    layout: ParameterLayout,
+    row_sigma: ArrayLike,
+    row_units: Sequence[str],
+    dk_start: ArrayLike,
+    *,
+    max_std: dict[str, float] | None = None,
+    priority: Sequence[str] | None = None,
+    tol: float = DEFAULT_RANK_TOL,
+) -> NonlinearIdentification:
+    """Fit the exact model to the measurements by iterated weighted least squares.
+
+    Parameters
+    ----------
+    residual : callable
+        ``dk -> measured - predicted``, shape (M,) (mm, rad), for the full error vector ``dk`` (n,).
+    jacobian : callable
+        ``dk -> d predicted / d dk``, shape (M, n): the exact sensitivity at ``dk``.
+    layout : ParameterLayout
+    row_sigma : array_like, shape (M,)
+        Noise standard deviation of each row.
+    row_units : sequence of str, length M
+    dk_start : array_like, shape (n,)
+        Starting point, normally the first-order solution.
+    max_std : dict, optional
+        See :func:`select_free`; :data:`DEFAULT_MAX_STD` by default.
+
+    Raises
+    ------
+    PkmcalError
+        When ``least_squares`` stops without converging, the free set keeps changing, or there are no
+        more equations than free parameters.
+    """
+    sig = np.asarray(row_sigma, dtype=float)
+    lim = DEFAULT_MAX_STD if max_std is None else max_std
+    dk = layout.check_vector(dk_start, "dk_start").astype(float, copy=True)
+    before = residual(dk)
+    M = before.size
+    evaluations = jacobians = 0
+    free = select_free(jacobian(dk) / sig[:, None], layout, lim, priority=priority, tol=tol)
+    result = None
+    rounds = 0
+    for rounds in range(1, MAX_OUTER + 1):  # noqa: B007 (rounds is reported after the loop)
+        if M <= len(free):
+            raise PkmcalError(
+                f"too few measurements: {M} equations for {len(free)} free parameters in the nonlinear fit"
+            )
+        result = _fit(residual, jacobian, sig, dk, list(free))
+        evaluations += int(result.nfev)
+        jacobians += int(result.njev or 0)
+        if result.status <= 0:
+            raise PkmcalError(
+                f"nonlinear identification did not converge: {result.message} "
+                f"(status {result.status}, {result.nfev} evaluations, cost {result.cost:.6g})"
+            )
+        dk[list(free)] = result.x
+        new_free = select_free(jacobian(dk) / sig[:, None], layout, lim, priority=priority, tol=tol)
+        if new_free == free:
+            break
+        free = new_free
+    else:
+        raise PkmcalError(
+            f"nonlinear identification did not settle on a set of free parameters in {MAX_OUTER} rounds"
+        )
+    assert result is not None
+    idx = list(free)
+    S_w = jacobian(dk) / sig[:, None]
+    A = S_w[:, idx]
+    cs = np.linalg.norm(A, axis=0)
+    R = np.linalg.qr(A / cs, mode="r")
+    Rinv = np.linalg.solve(R, np.eye(len(idx)))
+    cov = (Rinv @ Rinv.T) / np.outer(cs, cs)
+    after = residual(dk)
+    ident_all = analyse_identifiability(S_w, layout, tol=tol)
+    ident = _free_identifiability(S_w, layout, free, ident_all)
+    sigma0 = float(np.sqrt(np.sum((after / sig) ** 2) / (M - len(idx))))
+    conv = Convergence(
+        outer_iterations=rounds,
+        evaluations=evaluations,
+        jacobians=jacobians,
+        cost=float(0.5 * np.sum((after / sig) ** 2)),
+        status=int(result.status),
+        message=str(result.message),
+    )
+    return NonlinearIdentification(
+        identifiability=ident,
+        base_values=dk[idx].copy(),
+        covariance=cov,
+        sigma0=sigma0,
+        residuals_before=before,
+        residuals_after=after,
+        row_units=tuple(row_units),
+        dk=dk,
+        convergence=conv,
+    )
+
+
+def _fit(
+    residual: Callable[[FloatArray], FloatArray],
+    jacobian: Callable[[FloatArray], FloatArray],
+    sig: FloatArray,
+    dk: FloatArray,
+    idx: list[int],
+) -> scipy.optimize.OptimizeResult:
+    """One Levenberg-Marquardt run over the parameters ``idx``, the others held at ``dk``."""
+    held = dk.copy()
+
+    def full(p: FloatArray) -> FloatArray:
+        v = held.copy()
+        v[idx] = p
+        return v
+
+    def fun(p: FloatArray) -> FloatArray:
+        return residual(full(p)) / sig
+
+    def jac(p: FloatArray) -> FloatArray:
+        return -jacobian(full(p))[:, idx] / sig[:, None]
+
+    try:
+        return scipy.optimize.least_squares(
+            fun, held[idx], jac=jac, method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12
+        )
+    except PkmcalError as exc:
+        raise PkmcalError(f"nonlinear identification failed: {exc}") from exc
+
+
+def _free_identifiability(
+    S_w: FloatArray, layout: ParameterLayout, free: tuple[int, ...], numeric: Identifiability
+) -> Identifiability:
+    """Identifiability record for the free set (combinations to first order at the solution)."""
+    norms = np.linalg.norm(S_w, axis=0)
+    absorbed: dict[str, dict[str, float]] = {}
+    Sb = S_w[:, list(free)]
+    for j in range(layout.size):
+        if j in free or norms[j] == 0.0:
+            continue
+        c, *_ = np.linalg.lstsq(Sb, S_w[:, j], rcond=None)
+        contrib = np.abs(c) * norms[list(free)] / norms[j]
+        absorbed[layout.names[j]] = {
+            layout.names[b]: float(cb) for b, cb, w in zip(free, c, contrib, strict=True) if w > 1e-3
+        }
+    sv = np.linalg.svd(Sb / norms[list(free)], compute_uv=False)
+    return Identifiability(
+        layout=layout,
+        base=free,
+        absorbed=absorbed,
+        no_effect=numeric.no_effect,
+        condition_number=float(sv[0] / sv[-1]),
+        singular_values=sv,
+    )
