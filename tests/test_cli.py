@@ -29,8 +29,9 @@ def test_reproduce_planar_writes_figures_and_summary(tmp_path: Path) -> None:
     assert summary["identified"]["q0"]["unit"] == "deg"
     assert set(summary["evaluation"]) == {"0", "200"}
     for per in summary["evaluation"].values():
-        assert set(per) == {"none", "classical", "improved"}
-        assert all(set(v) == {"max_abs_mm", "rms_mm"} for v in per.values())
+        assert set(per) == {"none", "classical", "improved", "nonlinear"}
+        assert all(set(v) == {"max_abs_mm", "rms_mm", "ratio_to_floor"} for v in per.values())
+    assert set(summary["floor_mm"]) == {"0", "200"} and all(v > 0 for v in summary["floor_mm"].values())
     for name in summary["figures"]:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(summary["figures"]) == 3
