@@ -242,13 +242,25 @@ def test_reproduce_delta(tmp_path: Path) -> None:
     assert {k: v["rank"] for k, v in s["identification"].items()} == {
         "classical": 24,
         "improved": 42,
+        "nonlinear": 42,
         "improved_position_only": 38,
+        "nonlinear_position_only": 38,
     }
     ev = s["evaluation"]
-    assert set(ev) == {"0", "100", "250", "400"}
+    assert set(ev) == {"0", "100", "250", "400"} == set(s["floor_mm"])
     for h, per in ev.items():
         assert per["improved"]["max_abs_mm"] < 0.1 * per["none"]["max_abs_mm"]
         if h != "100":  # away from the measured tool the classical model cannot follow
             assert per["improved"]["max_abs_mm"] < 0.1 * per["classical"]["max_abs_mm"]
+        # Nonlinear identification + exact compensation reaches the noise floor at every tool.
+        assert per["nonlinear"]["ratio_to_floor"] < 3.0
+    # The paper's first-order method drifts away from the floor as the tool grows; ours does not.
+    assert ev["400"]["improved"]["max_abs_mm"] > 2 * ev["400"]["nonlinear"]["max_abs_mm"]
+    # Positions measured with one tool do not determine the TCP for another: the bound with every
+    # parameter says so (metres), and the position-only strategies are far above their own floor.
+    assert s["crb_position_only_mm"]["400"] > 1000 * s["crb_mm"]["400"]
+    assert ev["400"]["nonlinear_position_only"]["ratio_to_floor"] > 3.0
+    comp = s["compensation"]
+    assert comp["exact"]["model_error_max_mm"] < 1e-9 < comp["approx"]["model_error_max_mm"]
     for name in s["figures"]:
         assert (out / name).read_bytes()[:4] == b"\x89PNG"

@@ -203,6 +203,9 @@ def identify_cmd(
     model: Annotated[
         str, typer.Option(help="complete (51 errors) or simplified (classical, 33).")
     ] = "complete",
+    method: Annotated[
+        str, typer.Option(help="nonlinear (exact model, iterated) or first-order (the paper's one step).")
+    ] = "nonlinear",
     sigma_mm: Annotated[float, typer.Option(help="Position measurement noise, std (mm).")] = 0.01,
     sigma_deg: Annotated[float, typer.Option(help="Orientation measurement noise, std (deg).")] = 0.002,
 ) -> None:
@@ -214,12 +217,15 @@ def identify_cmd(
 
     if model not in delta_calibration.MODELS:
         raise PkmcalError(f"--model must be one of {', '.join(delta_calibration.MODELS)}, got {model!r}")
+    if method not in delta_calibration.METHODS:
+        raise PkmcalError(f"--method must be one of {', '.join(delta_calibration.METHODS)}, got {method!r}")
     geometry = load_robot(robot)
     meas = read_measurements(measurements)
     cal = delta_calibration.identify(
         geometry,
         meas,
         model=model,
+        method=method,
         sigma_mm=sigma_mm,
         sigma_deg=sigma_deg,
     )
@@ -231,7 +237,7 @@ def identify_cmd(
 def _print_calibration(info: dict[str, Any], out: Path) -> None:
     mode = "positions only" if info["position_only"] else "full pose"
     console.print(
-        f"[bold]{info['model']} model[/bold], {mode}, {info['n_poses']} poses: "
+        f"[bold]{info['model']} model[/bold], {info['method']}, {mode}, {info['n_poses']} poses: "
         f"rank {info['rank']} of {info['n_parameters']}, condition number {info['condition_number']:.3g}, "
         f"sigma0 {info['sigma0']:.3g}",
         highlight=False,
@@ -241,7 +247,7 @@ def _print_calibration(info: dict[str, Any], out: Path) -> None:
         table.add_column(col, justify="right" if col in ("value", "std") else "left")
     combos = info["combinations"]
     for p in info["parameters"]:
-        if p["identifiable"]:
+        if p["std"] is not None:
             table.add_row(
                 p["name"], f"{p['value']:.5g}", f"{p['std']:.2g}", p["unit"], combos.get(p["name"], "")
             )
@@ -259,6 +265,15 @@ def _print_calibration(info: dict[str, Any], out: Path) -> None:
             text += f"; orientation RMS {r['orientation_rms_deg']:.4g} deg,"
             text += f" max {r['orientation_max_deg']:.4g} deg"
         console.print(text, highlight=False)
+    if "nonlinear" in info:
+        nl = info["nonlinear"]
+        c = nl["convergence"]
+        console.print(
+            f"nonlinear fit: {nl['n_free']} parameters free ({len(nl['held'])} held at their first-order "
+            f"value), {c['evaluations']} evaluations in {c['outer_iterations']} round(s), "
+            f"cost {c['cost']:.6g}: {c['message']}",
+            highlight=False,
+        )
     console.print(f"wrote {out}", highlight=False)
 
 
@@ -268,6 +283,9 @@ def compensate(
     calibration: Annotated[Path, typer.Option("--calibration", help="Calibration file from identify.")],
     targets: Annotated[Path, typer.Option("--targets", help="Target CSV x,y,z (mm, base frame).")],
     out: Annotated[Path, typer.Option("--out", help="Joint CSV q1,q2,q3 (deg) to write.")],
+    method: Annotated[
+        str, typer.Option(help="exact (Newton on the identified model) or approx (the paper's first order).")
+    ] = "exact",
 ) -> None:
     """Corrected joints for TCP targets (the robot file's tool: a tool change needs no new calibration)."""
     import json
@@ -285,15 +303,20 @@ def compensate(
         raise PkmcalError(f"calibration file {calibration} is not valid JSON: {exc}") from exc
     if not isinstance(data, dict):
         raise PkmcalError(f"calibration file {calibration} must hold a JSON object")
+    from pkmcal.delta_calibration import COMPENSATION_METHODS
+
+    if method not in COMPENSATION_METHODS:
+        raise PkmcalError(f"--method must be one of {', '.join(COMPENSATION_METHODS)}, got {method!r}")
     cal = calibration_from_dict(data, source=str(calibration))
     cal.check_robot(geometry)
     x = read_targets(targets)
     try:
-        q = cal.compensate(x, geometry)
+        q = cal.compensate(x, geometry, method=method)
     except PkmcalError as exc:
         raise PkmcalError(f"{targets}: {exc}") from exc
     write_joints(out, q)
-    console.print(f"wrote {q.shape[0]} joint rows to {out} ({cal.model} model)", highlight=False)
+    used = method if cal.model == "complete" else "closed-form IPR_S of the classical model"
+    console.print(f"wrote {q.shape[0]} joint rows to {out} ({cal.model} model, {used})", highlight=False)
 
 
 @reproduce_app.command("delta")

@@ -6,6 +6,7 @@ Section II-C of the paper, eqs. (29)-(33) and Fig. 2. Any model that implements 
 
 from __future__ import annotations
 
+import time
 from typing import Protocol
 
 import numpy as np
@@ -167,3 +168,33 @@ def tcp_standard_deviation(
     C = np.asarray(covariance, dtype=float)
     var = np.einsum("nij,jk,nik->n", Sb, C, Sb)
     return np.sqrt(np.maximum(var, 0.0))
+
+
+def compensation_accuracy(model: CompensableModel, targets: ArrayLike, dk: ArrayLike) -> dict[str, object]:
+    """Accuracy and cost of the approximated and the exact compensation against the identified model.
+
+    The error is that of the identified model itself (its exact forward model with errors ``dk``) at the
+    joints each method returns, so only the approximation shows, not the identification error. The cost is
+    the wall-clock time of one batched call over all targets, per target (indicative: benchmarks under
+    ``bench/`` measure it properly).
+
+    Returns
+    -------
+    dict
+        ``{"approx": {...}, "exact": {...}}`` with ``model_error_max_mm``, ``model_error_rms_mm`` and
+        ``microseconds_per_target``.
+    """
+    x = np.asarray(targets, dtype=float)
+    dkv = model.layout.check_vector(dk, "dk")
+    out: dict[str, object] = {}
+    for name, method in (("approx", compensate_approximate), ("exact", compensate_exact)):
+        t0 = time.perf_counter()
+        q = method(model, x, dkv)
+        seconds = time.perf_counter() - t0
+        err = np.linalg.norm(model.forward_operational(q, dkv) - x, axis=-1)
+        out[name] = {
+            "model_error_max_mm": float(np.max(err)),
+            "model_error_rms_mm": float(np.sqrt(np.mean(err**2))),
+            "microseconds_per_target": 1e6 * seconds / x.shape[0],
+        }
+    return out

@@ -13,11 +13,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pkmcal import delta, delta_simplified
-from pkmcal.compensation import compensate_approximate
+from pkmcal.compensation import compensate_approximate, compensate_exact
 from pkmcal.delta_simplified import CLASSICAL_LAYOUT, DeltaGeometry
 from pkmcal.errors import PkmcalError
 from pkmcal.identification import LinearIdentification, global_sensitivity, identify_linear
 from pkmcal.measurements import Measurements
+from pkmcal.nonlinear import NonlinearIdentification, identify_nonlinear
 from pkmcal.params import FloatArray, ParameterLayout
 from pkmcal.rotations import rotation_matrix, rotation_vector
 
@@ -158,7 +159,13 @@ class Calibration:
                 f"(calibration: {self.geometry}, robot: {geometry}); only the tool (tcp) may change"
             )
 
-    def compensate(self, targets: ArrayLike, geometry: DeltaGeometry | None = None) -> FloatArray:
+    def compensate(
+        self,
+        targets: ArrayLike,
+        geometry: DeltaGeometry | None = None,
+        *,
+        method: CompensationMethod = "exact",
+    ) -> FloatArray:
         """Corrected joints for TCP targets.
 
         Parameters
@@ -168,21 +175,34 @@ class Calibration:
         geometry : DeltaGeometry, optional
             The robot as it is now: same nominal geometry as at identification, any tool. A tool change
             needs no new calibration. Defaults to the geometry at identification.
+        method : {"exact", "approx"}
+            Complete model only. ``"exact"`` (default): Newton on the complete equations of the identified
+            robot, from the approximation. ``"approx"``: the paper's approximated ``IPR_C`` (eqs. 29-33).
+            The classical model is compensated by its own closed-form ``IPR_S``, which is exact for it.
 
         Returns
         -------
         q : ndarray, shape (N, 3)
-            Joint values (rad): the paper's approximated ``IPR_C`` (eqs. 29-33) for the complete model,
-            ``IPR_S`` with the identified classical parameters for the simplified one.
+            Joint values (rad).
         """
+        if method not in COMPENSATION_METHODS:
+            raise PkmcalError(f"method must be one of {', '.join(COMPENSATION_METHODS)}, got {method!r}")
         g = self.geometry if geometry is None else geometry
         self.check_robot(g)
         x = np.asarray(targets, dtype=float)
         if x.ndim != 2 or x.shape[1] != 3:
             raise PkmcalError(f"targets must have shape (N, 3), got {x.shape}")
         if self.model == "complete":
-            return compensate_approximate(delta.DeltaModel(g), x, self.dk)
+            if method == "approx":
+                return compensate_approximate(delta.DeltaModel(g), x, self.dk)
+            return compensate_exact(delta.DeltaModel(g), x, self.dk)
         return delta_simplified.inverse_simplified(x, g, self.dk)
+
+
+Method = Literal["first-order", "nonlinear"]
+METHODS: tuple[Method, ...] = ("first-order", "nonlinear")
+CompensationMethod = Literal["approx", "exact"]
+COMPENSATION_METHODS: tuple[CompensationMethod, ...] = ("approx", "exact")
 
 
 def identify(
@@ -190,10 +210,11 @@ def identify(
     measurements: Measurements,
     *,
     model: Model = "complete",
+    method: Method = "nonlinear",
     sigma_mm: float = DEFAULT_SIGMA_MM,
     sigma_deg: float = DEFAULT_SIGMA_DEG,
 ) -> Calibration:
-    """Identify the errors of a Delta from measurements, first order at the nominal geometry (eq. 26).
+    """Identify the errors of a Delta from measurements.
 
     Parameters
     ----------
@@ -204,6 +225,10 @@ def identify(
     model : {"complete", "simplified"}
         ``"complete"``: the 51 errors of eq. (20) with the sensitivity (21), full pose or position rows.
         ``"simplified"``: the classical 33-error virtual-rod model, from positions only.
+    method : {"nonlinear", "first-order"}
+        ``"first-order"``: the paper's one linear least-squares step at the nominal geometry (eq. 26).
+        ``"nonlinear"`` (default): that step, then the exact model fitted by iterated least squares
+        (:func:`pkmcal.nonlinear.identify_nonlinear`).
     sigma_mm, sigma_deg : float
         Measurement noise (standard deviations) used as weights and for the standard deviations.
 
@@ -212,30 +237,57 @@ def identify(
     Calibration
     """
     layout = layout_of(model)
+    if method not in METHODS:
+        raise PkmcalError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if sigma_mm <= 0 or sigma_deg <= 0:
         raise PkmcalError(f"sigma must be > 0, got {sigma_mm} mm and {sigma_deg} deg")
-    dX = pose_deviation(geometry, measurements)
-    use_orientation = model == "complete" and not measurements.position_only
+    m = measurements
+    dX = pose_deviation(geometry, m)
+    use_orientation = model == "complete" and not m.position_only
     rows = (0, 1, 2, 3, 4, 5) if use_orientation else (0, 1, 2)
     units = tuple(delta.POSE_UNITS[r] for r in rows)
-    sig = np.array([sigma_mm if u == "mm" else np.radians(sigma_deg) for u in units])
-    n = measurements.n_poses
-    if model == "complete":
-        S = delta.sensitivity_complete(measurements.q, geometry)
-    else:
-        S = delta_simplified.sensitivity_classical(measurements.q, geometry)
+    sig = np.tile([sigma_mm if u == "mm" else np.radians(sigma_deg) for u in units], m.n_poses)
+    row_units = units * m.n_poses
+
+    def jacobian(dk: FloatArray | None) -> FloatArray:
+        if model == "complete":
+            return global_sensitivity(delta.sensitivity_complete(m.q, geometry, dk), rows)
+        return global_sensitivity(delta_simplified.sensitivity_classical(m.q, geometry, dk))
+
+    res: LinearIdentification
     try:
-        res = identify_linear(
-            global_sensitivity(S, rows if model == "complete" else None),
-            dX[:, list(rows)].ravel(),
-            layout,
-            np.tile(sig, n),
-            units * n,
-        )
+        linear = identify_linear(jacobian(None), dX[:, list(rows)].ravel(), layout, sig, row_units)
+        res = linear
+        if method == "nonlinear":
+            res = identify_nonlinear(
+                lambda dk: _residual(geometry, m, model, rows, dk),
+                jacobian,
+                layout,
+                sig,
+                row_units,
+                linear.full_vector(),
+            )
     except PkmcalError as exc:
-        raise PkmcalError(f"{measurements.source}: {exc}") from exc
-    info = calibration_info(res, model, geometry, measurements, sigma_mm, sigma_deg)
+        raise PkmcalError(f"{m.source}: {exc}") from exc
+    info = calibration_info(linear, res, model, geometry, m, sigma_mm, sigma_deg)
     return Calibration(model=model, geometry=geometry, dk=res.full_vector(), identification=res, info=info)
+
+
+def _residual(
+    geometry: DeltaGeometry, m: Measurements, model: Model, rows: tuple[int, ...], dk: FloatArray
+) -> FloatArray:
+    """Measured minus predicted pose of the exact model with errors ``dk``, stacked like ``S_G``.
+
+    The orientation part is the rotation vector of ``R_measured R(dk)^T``; its derivative is the
+    negative orientation rows of ``S_C`` up to the left Jacobian of that (small) residual rotation.
+    """
+    if model == "simplified":
+        return (m.position - delta_simplified.forward_simplified(m.q, geometry, dk)).ravel()
+    pose = delta.forward_complete(m.q, geometry, dk)
+    parts: list[FloatArray] = [m.position - pose.tcp]
+    if len(rows) == 6 and m.rotvec is not None:
+        parts.append(rotation_vector(rotation_matrix(m.rotvec) @ np.swapaxes(pose.R, -1, -2)))
+    return np.concatenate(parts, axis=-1).ravel()
 
 
 def _residual_block(stats_rms: dict[str, float], stats_max: dict[str, float]) -> dict[str, float]:
@@ -247,6 +299,7 @@ def _residual_block(stats_rms: dict[str, float], stats_max: dict[str, float]) ->
 
 
 def calibration_info(
+    linear: LinearIdentification,
     res: LinearIdentification,
     model: Model,
     geometry: DeltaGeometry,
@@ -254,31 +307,56 @@ def calibration_info(
     sigma_mm: float,
     sigma_deg: float,
 ) -> dict[str, Any]:
-    """The JSON description of an identification (the calibration file, see ``docs/formats.md``)."""
+    """The JSON description of an identification (the calibration file, see ``docs/formats.md``).
+
+    Parameters
+    ----------
+    linear : LinearIdentification
+        The first-order identification: its rank, base and combinations describe what the data identify.
+    res : LinearIdentification
+        The final result (``linear`` itself, or a :class:`NonlinearIdentification` started from it): its
+        values, standard deviations and residuals are written.
+    """
     from pkmcal.robotfile import robot_to_dict
 
-    iden = res.identifiability
+    iden = linear.identifiability
     lay = res.layout
     scale = lay.display_scale()
     absorbed_into: dict[str, list[str]] = {n: list(c) for n, c in iden.absorbed.items()}
+    estimated = res.identifiability.base
     params = []
+    full = res.full_vector()
     for i, name in enumerate(lay.names):
-        v = res.value(name)
         s = res.std(name)
+        in_base = i in iden.base
         params.append(
             {
                 "name": name,
-                "value": 0.0 if v is None else float(v * scale[i]),
+                # Outside the estimated set: 0 after a first-order fit (absorbed), the held first-order
+                # value after a nonlinear one. Either way the value compensation must use.
+                "value": float(full[i] * scale[i]),
                 "std": None if s is None else float(s * scale[i]),
                 "unit": lay.display_units[i],
-                "identifiable": v is not None,
-                **({"absorbed_into": absorbed_into.get(name, [])} if v is None else {}),
+                "identifiable": in_base,
+                "estimated": i in estimated,
+                **({} if in_base else {"absorbed_into": absorbed_into.get(name, [])}),
             }
         )
     before, after = res.stats_before(), res.stats_after()
+    est_names = [lay.names[i] for i in estimated]
+    est_scale = scale[list(estimated)]
+    extra: dict[str, Any] = {}
+    if isinstance(res, NonlinearIdentification):
+        extra["nonlinear"] = {
+            "n_free": len(estimated),
+            "free": est_names,
+            "held": [lay.names[i] for i in range(lay.size) if i not in estimated],
+            "numerical_rank_at_solution": len(res.crb_base),
+            "convergence": None if res.convergence is None else res.convergence.as_dict(),
+        }
     return {
         "model": model,
-        "method": "first-order",
+        "method": "nonlinear" if isinstance(res, NonlinearIdentification) else "first-order",
         "position_only": bool(m.position_only or model == "simplified"),
         "n_poses": m.n_poses,
         "n_equations": int(res.residuals_before.size),
@@ -290,11 +368,17 @@ def calibration_info(
         "no_effect": list(iden.no_effect),
         "combinations": iden.combinations,
         "condition_number": iden.condition_number,
+        **extra,
         "sigma": {"mm": sigma_mm, "deg": sigma_deg},
         "sigma0": res.sigma0,
         "residuals": {
             "before": _residual_block(before.rms, before.max_abs),
             "after": _residual_block(after.rms, after.max_abs),
+        },
+        "covariance": {
+            "parameters": est_names,
+            "units": [lay.display_units[i] for i in estimated],
+            "matrix": (res.covariance * np.outer(est_scale, est_scale)).tolist(),
         },
         "robot": robot_to_dict(geometry),
         "measurements": m.source,

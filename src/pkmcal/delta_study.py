@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from pkmcal import delta
+from pkmcal.compensation import compensation_accuracy, tcp_standard_deviation
 from pkmcal.delta_calibration import (
     Calibration,
     identify,
@@ -19,10 +20,27 @@ from pkmcal.delta_calibration import (
 )
 from pkmcal.delta_simplified import DeltaGeometry
 from pkmcal.errors import PkmcalError
+from pkmcal.nonlinear import NOISELESS_SIGMA
 from pkmcal.params import FloatArray
 
-#: Strategies compared, in plotting order.
-STRATEGIES = ("none", "classical", "improved", "improved_position_only")
+#: Strategies compared, in plotting order. ``improved*``: the paper's method (first-order identification,
+#: approximated compensation); ``nonlinear*``: nonlinear identification and exact compensation.
+STRATEGIES = (
+    "none",
+    "classical",
+    "improved",
+    "nonlinear",
+    "improved_position_only",
+    "nonlinear_position_only",
+)
+#: Which identification and compensation each calibrated strategy uses: (model, data, method, compensation).
+RECIPES = {
+    "classical": ("simplified", "positions", "nonlinear", "exact"),
+    "improved": ("complete", "full", "first-order", "approx"),
+    "nonlinear": ("complete", "full", "nonlinear", "exact"),
+    "improved_position_only": ("complete", "positions", "first-order", "approx"),
+    "nonlinear_position_only": ("complete", "positions", "nonlinear", "exact"),
+}
 
 
 @dataclass(frozen=True)
@@ -72,6 +90,12 @@ class DeltaStudyResult:
     ----------
     errors : dict
         ``errors[h][strategy]``: TCP position error norm (mm) at each evaluation target, shape (K,).
+    floor : dict
+        ``floor[h]["full" | "positions"]``: predicted 1-sigma TCP error (RMS of the error norm, mm) at each
+        target, from the covariance of the nonlinear identification with full poses or positions only;
+        ``"full_crb"``, ``"positions_crb"``: the same with every numerically identifiable parameter.
+    compensation : dict
+        :func:`pkmcal.compensation.compensation_accuracy` of the nonlinear calibration at the longest tool.
     targets : ndarray, shape (K, 3)
         Evaluation targets for the measured tool (mm); each tool uses the targets of the same joints.
     """
@@ -81,6 +105,8 @@ class DeltaStudyResult:
     calibrations: dict[str, Calibration]
     targets: dict[float, FloatArray]
     errors: dict[float, dict[str, FloatArray]]
+    floor: dict[float, dict[str, FloatArray]]
+    compensation: dict[str, object]
 
 
 def run_delta_study(config: DeltaStudyConfig | None = None) -> DeltaStudyResult:
@@ -91,35 +117,75 @@ def run_delta_study(config: DeltaStudyConfig | None = None) -> DeltaStudyResult:
     dk = random_errors(delta.COMPLETE_LAYOUT, cfg.errors_mm, cfg.errors_deg, rng)
     q_id = workspace_joints(g, cfg.poses, rng)
     meas = simulate_measurements(g, dk, q_id, cfg.noise_mm, cfg.noise_deg, rng)
-    sig = {"sigma_mm": max(cfg.noise_mm, 1e-6), "sigma_deg": max(cfg.noise_deg, 1e-6)}
-    pos_only = replace(meas, rotvec=None)
-    cal = {
-        "classical": identify(g, pos_only, model="simplified", **sig),
-        "improved": identify(g, meas, model="complete", **sig),
-        "improved_position_only": identify(g, pos_only, model="complete", **sig),
-    }
+    sigma_mm, sigma_deg = max(cfg.noise_mm, NOISELESS_SIGMA), max(cfg.noise_deg, NOISELESS_SIGMA)
+    data = {"full": meas, "positions": replace(meas, rotvec=None)}
+    cal: dict[str, Calibration] = {}
+    for name, (model, kind, method, _) in RECIPES.items():
+        cal[name] = identify(
+            g,
+            data[kind],
+            model=model,  # type: ignore[arg-type]
+            method=method,  # type: ignore[arg-type]
+            sigma_mm=sigma_mm,
+            sigma_deg=sigma_deg,
+        )
     q_eval = workspace_joints(g, cfg.eval_poses, rng)
+    noiseless = cfg.noise_mm == 0 and cfg.noise_deg == 0
     targets: dict[float, FloatArray] = {}
     errors: dict[float, dict[str, FloatArray]] = {}
+    floor: dict[float, dict[str, FloatArray]] = {}
     for h in cfg.tool_lengths:
         gh = replace(g, tcp=(0.0, 0.0, -h))
         x_t = delta.forward_complete(q_eval, gh).tcp
-        joints = {"none": q_eval} | {name: c.compensate(x_t, gh) for name, c in cal.items()}
+        joints = {"none": q_eval}
+        for name, (_, _, _, comp) in RECIPES.items():
+            joints[name] = cal[name].compensate(x_t, gh, method=comp)  # type: ignore[arg-type]
         targets[h] = x_t
         errors[h] = {
             s: np.linalg.norm(delta.forward_complete(joints[s], gh, dk).tcp - x_t, axis=1) for s in STRATEGIES
         }
-    return DeltaStudyResult(config=cfg, dk_true=dk, calibrations=cal, targets=targets, errors=errors)
+        floor[h] = {}
+        for name in ("nonlinear", "nonlinear_position_only"):
+            ident = cal[name].identification
+            assert ident is not None
+            kind = "full" if name == "nonlinear" else "positions"
+            for key, pars in ((kind, ident.floor_parameters()), (f"{kind}_crb", ident.crb_parameters())):
+                sd = tcp_standard_deviation(delta.DeltaModel(gh), joints[name], cal[name].dk, *pars)
+                floor[h][key] = np.zeros_like(sd) if noiseless else sd
+    h_long = max(cfg.tool_lengths)
+    compensation = compensation_accuracy(
+        delta.DeltaModel(replace(g, tcp=(0.0, 0.0, -h_long))), targets[h_long], cal["nonlinear"].dk
+    ) | {"tool_mm": h_long}
+    return DeltaStudyResult(
+        config=cfg,
+        dk_true=dk,
+        calibrations=cal,
+        targets=targets,
+        errors=errors,
+        floor=floor,
+        compensation=compensation,
+    )
 
 
-def _stats(err: FloatArray) -> dict[str, float]:
-    return {"max_abs_mm": float(np.max(err)), "rms_mm": float(np.sqrt(np.mean(err**2)))}
+def _stats(err: FloatArray, floor_mm: float) -> dict[str, float | None]:
+    peak = float(np.max(err))
+    return {
+        "max_abs_mm": peak,
+        "rms_mm": float(np.sqrt(np.mean(err**2))),
+        "ratio_to_floor": peak / floor_mm if floor_mm > 0 else None,
+    }
+
+
+def _floor_of(strategy: str) -> str:
+    return "positions" if strategy.endswith("position_only") or strategy == "classical" else "full"
 
 
 def _ident_block(c: Calibration) -> dict[str, object]:
-    keys = ("model", "position_only", "rank", "n_parameters", "base", "unidentifiable", "combinations")
+    keys = ("model", "method", "position_only", "rank", "n_parameters", "base", "unidentifiable")
     out = {k: c.info[k] for k in keys}
-    out |= {k: c.info[k] for k in ("condition_number", "sigma0", "residuals")}
+    out |= {k: c.info[k] for k in ("combinations", "condition_number", "sigma0", "residuals")}
+    if "nonlinear" in c.info:
+        out["nonlinear"] = c.info["nonlinear"]
     return out
 
 
@@ -152,5 +218,15 @@ def study_summary(result: DeltaStudyResult) -> dict[str, object]:
         "identified": identified,
         "true_errors": dict(zip(lay.names, map(float, true_display), strict=True)),
         "identification": {name: _ident_block(c) for name, c in result.calibrations.items()},
-        "evaluation": {f"{h:g}": {s: _stats(e) for s, e in per.items()} for h, per in result.errors.items()},
+        "compensation": result.compensation,
+        "floor_mm": {f"{h:g}": float(np.max(f["full"])) for h, f in result.floor.items()},
+        "floor_position_only_mm": {f"{h:g}": float(np.max(f["positions"])) for h, f in result.floor.items()},
+        "crb_mm": {f"{h:g}": float(np.max(f["full_crb"])) for h, f in result.floor.items()},
+        "crb_position_only_mm": {
+            f"{h:g}": float(np.max(f["positions_crb"])) for h, f in result.floor.items()
+        },
+        "evaluation": {
+            f"{h:g}": {s: _stats(e, float(np.max(result.floor[h][_floor_of(s)]))) for s, e in per.items()}
+            for h, per in result.errors.items()
+        },
     }

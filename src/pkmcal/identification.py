@@ -303,6 +303,14 @@ class LinearIdentification:
         base = self.identifiability.base
         return float(self.base_std[base.index(i)]) if i in base else None
 
+    def floor_parameters(self) -> tuple[tuple[int, ...], FloatArray]:
+        """``(indices, covariance)`` of the identified parameters, from which the noise floor follows."""
+        return self.identifiability.base, self.covariance
+
+    def crb_parameters(self) -> tuple[tuple[int, ...], FloatArray]:
+        """``(indices, covariance)`` of every identifiable parameter (for a linear fit, the same)."""
+        return self.floor_parameters()
+
     def stats_before(self) -> ResidualStats:
         """Residual statistics before identification."""
         return residual_stats(self.residuals_before, self.row_units)

@@ -10,11 +10,12 @@ sensitivity are exactly dependent, e.g. ``a2x`` and ``b2x`` of the planar mechan
 has them as first-order equivalents (moving ``A2`` and ``B2`` together is not a symmetry once the plate
 turns, because ``B2`` moves in the plate frame). Fitting the linear base with the other parameters held at
 nominal therefore cannot fit noiseless data exactly. So the free set is chosen again at the current
-geometry: a parameter is freed when the data determine it, given the parameters already free, with a
-standard deviation below ``max_std`` (1 mm for lengths, 0.1 deg for angles by default). With
-noiseless data (tiny sigma) every parameter that has any effect is freed and the fit is exact; with real
-noise the directions the tilt makes only faintly visible stay at their current value instead of wandering
-to absurd values. The selection is repeated at the solution until it no longer changes.
+geometry: of the numerically independent parameters, those the data determine with a standard deviation
+above ``max_std`` (1 mm for lengths, 0.1 deg for angles by default) are dropped one by one, worst first.
+With noiseless data (tiny sigma) every parameter that has any effect is freed and the fit is exact; with
+real noise the directions the tilt makes only faintly visible are held at their first-order value instead
+of wandering to absurd values. The selection is repeated at the solution until it no longer changes (with
+a hysteresis, and after a few rounds only removals, so that it always settles).
 """
 
 from __future__ import annotations
@@ -37,8 +38,15 @@ from pkmcal.params import FloatArray, ParameterLayout
 
 #: Default largest standard deviation (internal units) of a parameter freed in the nonlinear fit.
 DEFAULT_MAX_STD = {"mm": 1.0, "rad": float(np.radians(0.1))}
+#: Weight (standard deviation, mm or deg) given to rows of noiseless simulated data: weights need a positive
+#: sigma, and it must be small enough that every parameter with an effect counts as determined.
+NOISELESS_SIGMA = 1e-9
 #: Outer iterations (re-selections of the free set) before giving up.
-MAX_OUTER = 6
+MAX_OUTER = 8
+#: After this many rounds the free set may only shrink, which guarantees that the selection settles.
+MONOTONE_AFTER = 3
+#: A parameter already free stays free up to this multiple of ``max_std``.
+HYSTERESIS = 1.5
 
 
 @dataclass(frozen=True)
@@ -87,10 +95,23 @@ class NonlinearIdentification(LinearIdentification):
     ``identifiability.base`` is the free set at the solution, ``base_values`` the fitted values of those
     parameters (no longer first-order combinations: the values of the exact model), ``covariance`` their
     covariance from the Jacobian at the solution. Parameters outside the free set keep the value in ``dk``.
+
+    ``crb_base`` and ``crb_covariance`` are all the numerically identifiable parameters at the solution
+    (before the ``max_std`` pruning) and their covariance: the Cramer-Rao bound of the exact model with
+    every parameter the data can see at all. The noise floor (:meth:`floor_parameters`) uses the free set,
+    which is what predicts the spread of this estimator; the bound with all parameters says what the held
+    ones could cost (for example, positions measured with one tool say almost nothing about the plate
+    tilt that a tool change turns into TCP error, and there this bound is metres).
     """
 
     dk: FloatArray = field(default_factory=lambda: np.zeros(0))
     convergence: Convergence | None = None
+    crb_base: tuple[int, ...] = ()
+    crb_covariance: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    def crb_parameters(self) -> tuple[tuple[int, ...], FloatArray]:
+        """``(indices, covariance)`` of every numerically identifiable parameter at the solution."""
+        return self.crb_base, self.crb_covariance
 
     def full_vector(self) -> FloatArray:
         """The identified errors, shape (n,): free parameters fitted, the others at their held value."""
@@ -104,8 +125,14 @@ def select_free(
     *,
     priority: Sequence[str] | None = None,
     tol: float = DEFAULT_RANK_TOL,
+    current: tuple[int, ...] = (),
 ) -> tuple[int, ...]:
     """Free set of the nonlinear fit at one geometry.
+
+    Start from the numerically independent columns (pivoted QR, :func:`analyse_identifiability`), then
+    drop, one at a time, the parameter whose standard deviation (from the covariance of the current set,
+    relative to its ``max_std``) is the largest, until every parameter left is determined to better than
+    ``max_std``.
 
     Parameters
     ----------
@@ -113,10 +140,12 @@ def select_free(
         Weighted Jacobian (rows divided by their noise standard deviation).
     layout : ParameterLayout
     max_std : dict
-        Largest conditional standard deviation (internal units, by unit ``"mm"``/``"rad"``) for a freed
-        parameter.
+        Largest standard deviation (internal units, by unit ``"mm"``/``"rad"``) of a freed parameter.
     priority, tol
-        Order of consideration and numerical rank tolerance, as :func:`analyse_identifiability`.
+        As :func:`analyse_identifiability`.
+    current : tuple of int
+        The free set so far: its members are dropped only above ``HYSTERESIS`` times ``max_std``, so that
+        a parameter near the limit does not flip in and out from one round to the next.
 
     Returns
     -------
@@ -124,25 +153,25 @@ def select_free(
         Indices of the free parameters, in layout order.
     """
     ident = analyse_identifiability(S_w, layout, priority=priority, tol=tol)
-    # Consider the numerically independent columns first (in layout order), then the others.
-    order = list(ident.base) + [j for j in range(layout.size) if j not in ident.base]
-    basis: list[FloatArray] = []
-    chosen: list[int] = []
-    for j in order:
-        col = S_w[:, j]
-        norm = float(np.linalg.norm(col))
-        if norm == 0.0:
-            continue
-        v = col.copy()
-        for _ in range(2):
-            for b in basis:
-                v -= (b @ v) * b
-        res = float(np.linalg.norm(v))
-        # Conditional standard deviation of parameter j given those already chosen: 1 / |residual|.
-        if res > tol * norm and 1.0 / res < max_std[layout.units[j]]:
-            basis.append(v / res)
-            chosen.append(j)
-    return tuple(sorted(chosen))
+    free = list(ident.base)
+    limit = np.array([max_std[u] for u in layout.units])
+    limit[list(current)] *= HYSTERESIS
+    while free:
+        std = np.sqrt(np.diag(_covariance(S_w[:, free])))
+        ratio = std / limit[free]
+        worst = int(np.argmax(ratio))
+        if ratio[worst] <= 1.0:
+            break
+        del free[worst]
+    return tuple(free)
+
+
+def _covariance(A: FloatArray) -> FloatArray:
+    """``(A^T A)^-1`` through a QR decomposition of the column-scaled ``A``."""
+    cs = np.linalg.norm(A, axis=0)
+    R = np.linalg.qr(A / cs, mode="r")
+    Rinv = np.linalg.solve(R, np.eye(A.shape[1]))
+    return (Rinv @ Rinv.T) / np.outer(cs, cs)
 
 
 def identify_nonlinear(
@@ -156,6 +185,7 @@ def identify_nonlinear(
     max_std: dict[str, float] | None = None,
     priority: Sequence[str] | None = None,
     tol: float = DEFAULT_RANK_TOL,
+    max_evaluations: int | None = None,
 ) -> NonlinearIdentification:
     """Fit the exact model to the measurements by iterated weighted least squares.
 
@@ -173,6 +203,8 @@ def identify_nonlinear(
         Starting point, normally the first-order solution.
     max_std : dict, optional
         See :func:`select_free`; :data:`DEFAULT_MAX_STD` by default.
+    max_evaluations : int, optional
+        Residual evaluations allowed to each ``least_squares`` run (SciPy's default by default).
 
     Raises
     ------
@@ -182,19 +214,25 @@ def identify_nonlinear(
     """
     sig = np.asarray(row_sigma, dtype=float)
     lim = DEFAULT_MAX_STD if max_std is None else max_std
-    dk = layout.check_vector(dk_start, "dk_start").astype(float, copy=True)
-    before = residual(dk)
+    start = layout.check_vector(dk_start, "dk_start").astype(float, copy=True)
+    dk = start.copy()
+    before = residual(np.zeros(layout.size))  # at the nominal geometry, as for the linear fit
     M = before.size
     evaluations = jacobians = 0
     free = select_free(jacobian(dk) / sig[:, None], layout, lim, priority=priority, tol=tol)
     result = None
     rounds = 0
-    for rounds in range(1, MAX_OUTER + 1):  # noqa: B007 (rounds is reported after the loop)
+    for rounds in range(1, MAX_OUTER + 1):
         if M <= len(free):
             raise PkmcalError(
                 f"too few measurements: {M} equations for {len(free)} free parameters in the nonlinear fit"
             )
-        result = _fit(residual, jacobian, sig, dk, list(free))
+        # Parameters outside the free set are held at their starting (first-order) values, so that a
+        # parameter freed in one round and dropped in the next cannot leave a drifted value behind.
+        held = start.copy()
+        held[list(free)] = dk[list(free)]
+        dk = held
+        result = _fit(residual, jacobian, sig, dk, list(free), max_evaluations)
         evaluations += int(result.nfev)
         jacobians += int(result.njev or 0)
         if result.status <= 0:
@@ -203,7 +241,11 @@ def identify_nonlinear(
                 f"(status {result.status}, {result.nfev} evaluations, cost {result.cost:.6g})"
             )
         dk[list(free)] = result.x
-        new_free = select_free(jacobian(dk) / sig[:, None], layout, lim, priority=priority, tol=tol)
+        new_free = select_free(
+            jacobian(dk) / sig[:, None], layout, lim, priority=priority, tol=tol, current=free
+        )
+        if rounds >= MONOTONE_AFTER:
+            new_free = tuple(j for j in new_free if j in free)
         if new_free == free:
             break
         free = new_free
@@ -214,11 +256,7 @@ def identify_nonlinear(
     assert result is not None
     idx = list(free)
     S_w = jacobian(dk) / sig[:, None]
-    A = S_w[:, idx]
-    cs = np.linalg.norm(A, axis=0)
-    R = np.linalg.qr(A / cs, mode="r")
-    Rinv = np.linalg.solve(R, np.eye(len(idx)))
-    cov = (Rinv @ Rinv.T) / np.outer(cs, cs)
+    cov = _covariance(S_w[:, idx])
     after = residual(dk)
     ident_all = analyse_identifiability(S_w, layout, tol=tol)
     ident = _free_identifiability(S_w, layout, free, ident_all)
@@ -241,6 +279,8 @@ def identify_nonlinear(
         row_units=tuple(row_units),
         dk=dk,
         convergence=conv,
+        crb_base=ident_all.base,
+        crb_covariance=_covariance(S_w[:, list(ident_all.base)]),
     )
 
 
@@ -250,6 +290,7 @@ def _fit(
     sig: FloatArray,
     dk: FloatArray,
     idx: list[int],
+    max_evaluations: int | None,
 ) -> scipy.optimize.OptimizeResult:
     """One Levenberg-Marquardt run over the parameters ``idx``, the others held at ``dk``."""
     held = dk.copy()
@@ -267,7 +308,15 @@ def _fit(
 
     try:
         return scipy.optimize.least_squares(
-            fun, held[idx], jac=jac, method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12
+            fun,
+            held[idx],
+            jac=jac,
+            method="lm",
+            x_scale="jac",
+            xtol=1e-12,
+            ftol=1e-12,
+            gtol=1e-12,
+            max_nfev=max_evaluations,
         )
     except PkmcalError as exc:
         raise PkmcalError(f"nonlinear identification failed: {exc}") from exc

@@ -11,10 +11,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pkmcal.compensation import compensate_approximate, compensate_exact, tcp_standard_deviation
+from pkmcal.compensation import (
+    compensate_approximate,
+    compensate_exact,
+    compensation_accuracy,
+    tcp_standard_deviation,
+)
 from pkmcal.errors import PkmcalError
 from pkmcal.identification import LinearIdentification, global_sensitivity, identify_linear
-from pkmcal.nonlinear import NonlinearIdentification, identify_nonlinear
+from pkmcal.nonlinear import NOISELESS_SIGMA, NonlinearIdentification, identify_nonlinear
 from pkmcal.params import FloatArray
 from pkmcal.planar import (
     COMPLETE_LAYOUT,
@@ -106,8 +111,12 @@ class PlanarStudyResult:
     errors : dict
         ``errors[h][strategy]``: TCP x error (real minus target, mm), shape (K,).
     floor : dict
-        ``floor[h]``: predicted 1-sigma TCP x error at each evaluation target (mm), shape (K,); zero for
-        noiseless data.
+        ``floor[h]``: predicted 1-sigma TCP x error at each evaluation target (mm), shape (K,), from the
+        covariance of the identified (free) parameters; zero for noiseless data.
+    crb : dict
+        ``crb[h]``: the same from every numerically identifiable parameter, held ones included.
+    compensation : dict
+        :func:`pkmcal.compensation.compensation_accuracy` of the nonlinear calibration at the longest tool.
     """
 
     config: PlanarStudyConfig
@@ -119,6 +128,8 @@ class PlanarStudyResult:
     q_eval: FloatArray
     errors: dict[float, dict[str, FloatArray]]
     floor: dict[float, FloatArray]
+    crb: dict[float, FloatArray]
+    compensation: dict[str, object]
 
 
 def run_planar_study(config: PlanarStudyConfig | None = None) -> PlanarStudyResult:
@@ -147,8 +158,7 @@ def run_planar_study(config: PlanarStudyConfig | None = None) -> PlanarStudyResu
     X_meas = X_meas + rng.standard_normal(X_meas.shape) * sigma
     X_nom = forward_complete(q_id, nominal, cfg.h_identification).as_array()
 
-    # Weights need a positive sigma; a noiseless study weights rows by a tiny nominal noise instead.
-    w_sigma = np.where(sigma > 0, sigma, np.array([1e-6, 1e-6, np.radians(1e-6)]))
+    w_sigma = np.where(sigma > 0, sigma, NOISELESS_SIGMA * np.array([1.0, 1.0, np.radians(1.0)]))
     S = sensitivity_complete(q_id, nominal, cfg.h_identification)
     improved = identify_linear(
         global_sensitivity(S),
@@ -193,6 +203,7 @@ def run_planar_study(config: PlanarStudyConfig | None = None) -> PlanarStudyResu
     noiseless = cfg.noise_mm == 0 and cfg.noise_deg == 0
     errors: dict[float, dict[str, FloatArray]] = {}
     floor: dict[float, FloatArray] = {}
+    crb: dict[float, FloatArray] = {}
     for h in cfg.h_evaluation:
         model = PlanarModel(nominal, h)
         joints = {
@@ -202,10 +213,15 @@ def run_planar_study(config: PlanarStudyConfig | None = None) -> PlanarStudyResu
             "nonlinear": compensate_exact(model, x_t[:, None], dk_nl)[:, 0],
         }
         errors[h] = {s: forward_complete(joints[s], real, h).x - x_t for s in STRATEGIES}
-        sd = tcp_standard_deviation(
-            model, joints["nonlinear"][:, None], dk_nl, nonlinear.identifiability.base, nonlinear.covariance
-        )
+        qn = joints["nonlinear"][:, None]
+        sd = tcp_standard_deviation(model, qn, dk_nl, *nonlinear.floor_parameters())
+        bound = tcp_standard_deviation(model, qn, dk_nl, *nonlinear.crb_parameters())
         floor[h] = np.zeros_like(sd) if noiseless else sd
+        crb[h] = np.zeros_like(sd) if noiseless else bound
+    h_long = max(cfg.h_evaluation)
+    compensation = compensation_accuracy(PlanarModel(nominal, h_long), x_t[:, None], dk_nl) | {
+        "tool_mm": h_long
+    }
     return PlanarStudyResult(
         config=cfg,
         nominal=nominal,
@@ -216,6 +232,8 @@ def run_planar_study(config: PlanarStudyConfig | None = None) -> PlanarStudyResu
         q_eval=q_eval,
         errors=errors,
         floor=floor,
+        crb=crb,
+        compensation=compensation,
     )
 
 
@@ -305,8 +323,10 @@ def study_summary(result: PlanarStudyResult) -> dict[str, object]:
     summary["classical_identification"] = cls
     nl = result.nonlinear
     summary["nonlinear_identification"] = nonlinear_summary(nl)
+    summary["compensation"] = result.compensation
     floor_max = {h: float(np.max(f)) for h, f in result.floor.items()}
     summary["floor_mm"] = {_h_key(h): v for h, v in floor_max.items()}
+    summary["crb_mm"] = {_h_key(h): float(np.max(f)) for h, f in result.crb.items()}
     summary["evaluation"] = {
         _h_key(h): {s: error_stats(e, floor_max[h]) for s, e in per.items()}
         for h, per in result.errors.items()
@@ -335,3 +355,42 @@ def nonlinear_summary(nl: NonlinearIdentification) -> dict[str, object]:
         "sigma0": nl.sigma0,
         "convergence": None if conv is None else conv.as_dict(),
     }
+
+
+def monte_carlo_floor(
+    config: PlanarStudyConfig, draws: int, h: float, seed: int = 1
+) -> tuple[FloatArray, FloatArray]:
+    """Spread of the nonlinear strategy's TCP error over noise draws, beside the predicted floor.
+
+    The real mechanism, the configurations and the evaluation targets are those of ``config``; only the
+    measurement noise is drawn again ``draws`` times (seeded by ``seed``). Each draw is identified
+    (first order, then nonlinear) and compensated exactly at tool ``h``.
+
+    Returns
+    -------
+    errors : ndarray, shape (draws, K)
+        TCP x error (mm) of each draw at each evaluation target.
+    floor : ndarray, shape (K,)
+        Predicted 1-sigma TCP error at each target, from the first draw's covariance.
+    """
+    if draws < 2:
+        raise PkmcalError(f"a Monte-Carlo needs at least 2 draws, got {draws}")
+    errors = []
+    floor: FloatArray = np.zeros(0)
+    for k in range(draws):
+        cfg = PlanarStudyConfig(
+            seed=seed * 1_000_003 + k,
+            noise_mm=config.noise_mm,
+            noise_deg=config.noise_deg,
+            step_deg=config.step_deg,
+            q_range_deg=config.q_range_deg,
+            eval_step_deg=config.eval_step_deg,
+            h_identification=config.h_identification,
+            h_evaluation=(h,),
+            errors=config.errors,
+        )
+        result = run_planar_study(cfg)
+        errors.append(result.errors[h]["nonlinear"])
+        if k == 0:
+            floor = result.floor[h]
+    return np.array(errors), floor
