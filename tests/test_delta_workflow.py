@@ -135,6 +135,69 @@ def test_full_pose_round_trip_and_tool_change(simulated: dict[str, Path]) -> Non
         assert after.max() < bound, (tcp, after.max())
 
 
+def test_methods_are_chosen_and_recorded(simulated: dict[str, Path]) -> None:
+    d = simulated["dir"]
+    first = d / "calib_first.json"
+    ok(
+        "identify",
+        "--robot",
+        simulated["robot"],
+        "--measurements",
+        simulated["meas"],
+        "--out",
+        first,
+        "--method",
+        "first-order",
+        "--sigma-mm",
+        "0.01",
+        "--sigma-deg",
+        "0.002",
+    )
+    info = json.loads(first.read_text())
+    assert info["method"] == "first-order" and "nonlinear" not in info
+    nonlinear = d / "calib.json"
+    if not nonlinear.exists():
+        ok("identify", "--robot", simulated["robot"], "--measurements", simulated["meas"], "--out", nonlinear)
+    info = json.loads(nonlinear.read_text())
+    assert info["method"] == "nonlinear" and info["nonlinear"]["convergence"]["status"] >= 1
+    assert len(info["covariance"]["parameters"]) == info["nonlinear"]["n_free"]
+    targets = d / "t_methods.csv"
+    targets.write_text("x,y,z\n0,0,-1000\n150,-80,-1050\n")
+    joints = {}
+    for method in ("approx", "exact"):
+        out = ok(
+            "compensate",
+            "--robot",
+            simulated["robot"],
+            "--calibration",
+            nonlinear,
+            "--targets",
+            targets,
+            "--out",
+            d / f"j_{method}.csv",
+            "--method",
+            method,
+        )
+        assert method in out
+        joints[method] = np.loadtxt(d / f"j_{method}.csv", delimiter=",", skiprows=1)
+    # Same calibration, two compensations: they differ by the first-order approximation only.
+    assert 1e-6 < np.max(np.abs(joints["approx"] - joints["exact"])) < 0.05  # deg
+    proc = pkmcal(
+        "compensate",
+        "--robot",
+        simulated["robot"],
+        "--calibration",
+        nonlinear,
+        "--targets",
+        targets,
+        "--out",
+        d / "j.csv",
+        "--method",
+        "magic",
+    )
+    assert proc.returncode == 2 and "--method must be one of approx, exact" in proc.stderr
+
+
 def test_position_only_round_trip(simulated: dict[str, Path]) -> None:
     calib = simulated["dir"] / "calib_pos.json"
     ok("identify", "--robot", simulated["robot"], "--measurements", simulated["meas_pos"], "--out", calib)

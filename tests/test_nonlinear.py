@@ -1,0 +1,139 @@
+"""Beyond first order: nonlinear identification, exact compensation, the noise floor (issue 4)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import scipy.optimize
+
+from pkmcal import PkmcalError, compensate_exact, delta, identify
+from pkmcal.delta_calibration import random_errors, simulate_measurements, workspace_joints
+from pkmcal.delta_simplified import DeltaGeometry
+from pkmcal.nonlinear import NOISELESS_SIGMA, identify_nonlinear
+from pkmcal.planar import (
+    COMPLETE_LAYOUT,
+    TABLE2_ERRORS,
+    PlanarGeometry,
+    PlanarModel,
+    forward_complete,
+    sensitivity_complete,
+)
+from pkmcal.planar_study import (
+    PlanarStudyConfig,
+    joint_grid,
+    monte_carlo_floor,
+    run_planar_study,
+    study_summary,
+)
+
+
+@pytest.fixture(scope="module")
+def paper_case() -> dict:
+    return study_summary(run_planar_study(PlanarStudyConfig()))
+
+
+def test_planar_nonlinear_reaches_the_floor_where_the_paper_does_not(paper_case: dict) -> None:
+    for h in ("0", "200"):
+        ev = paper_case["evaluation"][h]
+        assert ev["nonlinear"]["ratio_to_floor"] < 3.0
+        assert ev["improved"]["ratio_to_floor"] > 5.0
+        assert ev["nonlinear"]["max_abs_mm"] < 0.2 * ev["improved"]["max_abs_mm"]
+    conv = paper_case["nonlinear_identification"]["convergence"]
+    assert 1 <= conv["status"] <= 4 and conv["evaluations"] > 1
+    assert 0.7 < paper_case["nonlinear_identification"]["sigma0"] < 1.3
+
+
+def test_planar_noiseless_round_trip_is_exact() -> None:
+    result = run_planar_study(PlanarStudyConfig(noise_mm=0.0, noise_deg=0.0))
+    for h in (0.0, 200.0):
+        assert np.max(np.abs(result.errors[h]["nonlinear"])) < 1e-6
+        # The paper's method leaves its linearisation error, noise or not.
+        assert np.max(np.abs(result.errors[h]["improved"])) > 0.01
+    np.testing.assert_allclose(result.nonlinear.full_vector(), TABLE2_ERRORS, atol=1e-6)
+
+
+def test_linear_base_is_not_the_right_parameterisation_for_the_exact_model() -> None:
+    """Fitting only the first-order base (others at nominal) cannot reproduce noiseless data."""
+    nominal = PlanarGeometry()
+    real = nominal.perturbed(TABLE2_ERRORS)
+    q = joint_grid(-45, 45, 5)
+    X = forward_complete(q, real, 100.0).as_array()
+    base = [COMPLETE_LAYOUT.index(n) for n in ("q0", "a2x", "a2y", "b1x", "l1", "l2")]
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        dk = np.zeros(9)
+        dk[base] = p
+        return (X - forward_complete(q, nominal.perturbed(dk), 100.0).as_array()).ravel()
+
+    fit = scipy.optimize.least_squares(residual, np.zeros(6), xtol=1e-14, ftol=1e-14)
+    assert np.max(np.abs(fit.fun)) > 1e-3  # mm or rad: far from exact
+    sig = np.full(X.size, NOISELESS_SIGMA)
+    full = identify_nonlinear(
+        lambda dk: (X - forward_complete(q, nominal.perturbed(dk), 100.0).as_array()).ravel(),
+        lambda dk: sensitivity_complete(q, nominal.perturbed(dk), 100.0).reshape(-1, 9),
+        COMPLETE_LAYOUT,
+        sig,
+        ("mm", "mm", "rad") * q.size,
+        np.zeros(9),
+    )
+    assert np.max(np.abs(full.residuals_after)) < 1e-9
+
+
+def test_predicted_floor_matches_monte_carlo() -> None:
+    draws = 60
+    for h in (0.0, 200.0):
+        errors, floor = monte_carlo_floor(PlanarStudyConfig(), draws, h)
+        ratio = errors.std(axis=0, ddof=1) / floor
+        # The standard deviation of a std estimate from n draws is about 1/sqrt(2n) (9 % for 60 draws).
+        se = 1.0 / np.sqrt(2 * draws)
+        assert abs(np.mean(ratio) - 1.0) < 3 * se
+        assert np.all(np.abs(ratio - 1.0) < 5 * se)
+
+
+def test_exact_compensation_reaches_the_target_on_the_identified_model() -> None:
+    rng = np.random.default_rng(3)
+    dk = rng.normal(size=9) * np.where(np.array(COMPLETE_LAYOUT.units) == "rad", np.radians(0.05), 1.5)
+    model = PlanarModel(PlanarGeometry(), 250.0)
+    x = np.linspace(-600, 600, 41)[:, None]
+    q = compensate_exact(model, x, dk)
+    np.testing.assert_allclose(model.forward_operational(q, dk), x, rtol=0, atol=1e-9)
+
+    g = replace(DeltaGeometry(), tcp=(20.0, -10.0, -300.0))
+    dkd = random_errors(delta.COMPLETE_LAYOUT, 0.5, 0.05, rng)
+    targets = delta.forward_complete(workspace_joints(g, 200, rng), g).tcp
+    qd = compensate_exact(delta.DeltaModel(g), targets, dkd)
+    np.testing.assert_allclose(delta.forward_complete(qd, g, dkd).tcp, targets, rtol=0, atol=1e-9)
+
+
+def test_delta_noiseless_round_trip_recovers_the_tcp() -> None:
+    g = DeltaGeometry()
+    rng = np.random.default_rng(8)
+    dk = random_errors(delta.COMPLETE_LAYOUT, 0.3, 0.03, rng)
+    meas = simulate_measurements(g, dk, workspace_joints(g, 40, rng), 0.0, 0.0, rng)
+    cal = identify(g, meas, sigma_mm=NOISELESS_SIGMA, sigma_deg=NOISELESS_SIGMA)
+    assert cal.info["method"] == "nonlinear"
+    assert cal.info["rank"] == 42 and cal.info["nonlinear"]["n_free"] > 42
+    first = identify(g, meas, method="first-order", sigma_mm=NOISELESS_SIGMA, sigma_deg=NOISELESS_SIGMA)
+    for h in (0.0, 100.0, 400.0):
+        gh = replace(g, tcp=(0.0, 0.0, -h))
+        x = delta.forward_complete(workspace_joints(gh, 50, rng), gh).tcp
+        err = np.linalg.norm(delta.forward_complete(cal.compensate(x, gh), gh, dk).tcp - x, axis=1)
+        assert err.max() < 1e-6
+        approx = first.compensate(x, gh, method="approx")
+        assert np.linalg.norm(delta.forward_complete(approx, gh, dk).tcp - x, axis=1).max() > 1e-3
+
+
+def test_a_fit_that_does_not_converge_is_an_error() -> None:
+    nominal = PlanarGeometry()
+    q = joint_grid(-45, 45, 5)
+    X = forward_complete(q, nominal.perturbed(TABLE2_ERRORS), 100.0).as_array()
+    with pytest.raises(PkmcalError, match="did not converge"):
+        identify_nonlinear(
+            lambda dk: (X - forward_complete(q, nominal.perturbed(dk), 100.0).as_array()).ravel(),
+            lambda dk: sensitivity_complete(q, nominal.perturbed(dk), 100.0).reshape(-1, 9),
+            COMPLETE_LAYOUT,
+            np.tile([0.003, 0.003, np.radians(0.003)], q.size),
+            ("mm", "mm", "rad") * q.size,
+            np.zeros(9),
+            max_evaluations=1,
+        )
