@@ -157,7 +157,17 @@ def test_methods_are_chosen_and_recorded(simulated: dict[str, Path]) -> None:
     assert info["method"] == "first-order" and "nonlinear" not in info
     nonlinear = d / "calib.json"
     if not nonlinear.exists():
-        ok("identify", "--robot", simulated["robot"], "--measurements", simulated["meas"], "--out", nonlinear)
+        ok(
+            "identify",
+            "--validate",
+            "none",
+            "--robot",
+            simulated["robot"],
+            "--measurements",
+            simulated["meas"],
+            "--out",
+            nonlinear,
+        )
     info = json.loads(nonlinear.read_text())
     assert info["method"] == "nonlinear" and info["nonlinear"]["convergence"]["status"] >= 1
     assert len(info["covariance"]["parameters"]) == info["nonlinear"]["n_free"]
@@ -200,7 +210,17 @@ def test_methods_are_chosen_and_recorded(simulated: dict[str, Path]) -> None:
 
 def test_position_only_round_trip(simulated: dict[str, Path]) -> None:
     calib = simulated["dir"] / "calib_pos.json"
-    ok("identify", "--robot", simulated["robot"], "--measurements", simulated["meas_pos"], "--out", calib)
+    ok(
+        "identify",
+        "--validate",
+        "none",
+        "--robot",
+        simulated["robot"],
+        "--measurements",
+        simulated["meas_pos"],
+        "--out",
+        calib,
+    )
     info = json.loads(calib.read_text())
     assert info["position_only"] and info["rank"] == 38
     before, after = tcp_errors(simulated, calib, (0.0, 0.0, -100.0))

@@ -15,7 +15,7 @@ from pkmcal.measurements import (
     write_joints,
     write_measurements,
 )
-from pkmcal.robotfile import load_robot, robot_to_toml
+from pkmcal.robotfile import load_robot, robot_to_dict, robot_to_toml
 
 GOOD_ROBOT = robot_to_toml(DeltaGeometry())
 
@@ -123,7 +123,7 @@ def test_bad_calibration_dicts() -> None:
         calibration_from_dict({})
     with pytest.raises(PkmcalError, match="model must be one of"):
         calibration_from_dict({"model": "quadratic", "robot": {}, "parameters": []})
-    robot = {"kind": "delta", "geometry": {**DeltaGeometry().__dict__, "tcp": [0.0, 0.0, -100.0]}}
+    robot = robot_to_dict(DeltaGeometry())
     with pytest.raises(PkmcalError, match="parameters missing"):
         calibration_from_dict({"model": "simplified", "robot": robot, "parameters": []})
     bad = [{"name": "P1x", "value": 0.1, "unit": "deg"}]

@@ -7,7 +7,8 @@ from pkmcal.compensation import (
     predicted_pose_error,
     tcp_standard_deviation,
 )
-from pkmcal.delta_calibration import Calibration, identify
+from pkmcal.delta_calibration import Calibration
+from pkmcal.delta_identify import Validation, identify
 from pkmcal.delta_simplified import DeltaGeometry
 from pkmcal.errors import PkmcalError
 from pkmcal.identification import (
@@ -32,6 +33,7 @@ __all__ = [
     "Measurements",
     "ParameterLayout",
     "PkmcalError",
+    "Validation",
     "__version__",
     "analyse_identifiability",
     "compensate_approximate",

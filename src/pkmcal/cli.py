@@ -156,6 +156,9 @@ def simulate(
     seed: Annotated[int, typer.Option(help="Seed of errors, poses and noise.")] = 0,
     truth: Annotated[Path | None, typer.Option(help="JSON file for the simulated errors.")] = None,
     position_only: Annotated[bool, typer.Option(help="Leave the orientation columns out.")] = False,
+    targets: Annotated[
+        str | None, typer.Option(help="Comma-separated plate targets of the robot file to measure instead.")
+    ] = None,
 ) -> None:
     """Make a reproducible imperfect robot (51 complete errors) and its measurements."""
     from pkmcal import delta, delta_calibration
@@ -167,8 +170,12 @@ def simulate(
     rng = np.random.default_rng(seed)
     dk = delta_calibration.random_errors(delta.COMPLETE_LAYOUT, errors_mm, errors_deg, rng)
     q = delta_calibration.workspace_joints(geometry, poses, rng)
+    names = None if targets is None else tuple(t.strip() for t in targets.split(",") if t.strip())
+    if names is not None:
+        for t in names:
+            geometry.target(t)
     meas = delta_calibration.simulate_measurements(
-        geometry, dk, q, noise_mm, noise_deg, rng, position_only=position_only
+        geometry, dk, q, noise_mm, noise_deg, rng, position_only=position_only, targets=names
     )
     lay = delta.COMPLETE_LAYOUT
     shown = lay.to_display(dk)
@@ -195,6 +202,32 @@ def simulate(
     )
 
 
+def _parse_assignments(items: list[str], option: str, with_std: bool) -> dict[str, Any]:
+    """``NAME=VALUE`` (or ``NAME=VALUE+-STD``) options into a dict; a malformed one is an error."""
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, rest = item.partition("=")
+        name = name.strip()
+        try:
+            if not sep or not name:
+                raise ValueError
+            if with_std:
+                value, pm, std = rest.replace("±", "+-").partition("+-")
+                if not pm:
+                    raise ValueError
+                out[name] = (float(value), float(std))
+            else:
+                out[name] = float(rest)
+        except ValueError:
+            form = "NAME=VALUE+-STD" if with_std else "NAME=VALUE"
+            raise PkmcalError(
+                f"{option} {item!r}: expected {form} (mm or deg, as in the calibration file)"
+            ) from None
+        if name in out and list(out).count(name) > 1:
+            raise PkmcalError(f"{option}: {name} given twice")
+    return out
+
+
 @app.command("identify")
 def identify_cmd(
     robot: Annotated[Path, ROBOT_OPT],
@@ -208,30 +241,127 @@ def identify_cmd(
     ] = "nonlinear",
     sigma_mm: Annotated[float, typer.Option(help="Position measurement noise, std (mm).")] = 0.01,
     sigma_deg: Annotated[float, typer.Option(help="Orientation measurement noise, std (deg).")] = 0.002,
+    frame: Annotated[str, typer.Option(help="Frame of the measurements: base or tracker.")] = "base",
+    registration: Annotated[
+        Path | None,
+        typer.Option(help="Registration CSV x_base,y_base,z_base,x,y,z (with --frame tracker)."),
+    ] = None,
+    fix: Annotated[list[str] | None, typer.Option(help="NAME=VALUE: hold a parameter (mm, deg).")] = None,
+    prior: Annotated[
+        list[str] | None, typer.Option(help="NAME=VALUE+-STD: a prior on a parameter (mm, deg).")
+    ] = None,
+    only: Annotated[str | None, typer.Option(help="Comma-separated names: identify only these.")] = None,
+    outliers: Annotated[
+        str, typer.Option(help="flag (report, keep), drop (refit without) or robust.")
+    ] = "flag",
+    outlier_threshold: Annotated[
+        float, typer.Option(help="Flag poses beyond this many times the typical standardised residual.")
+    ] = 5.0,
+    validate: Annotated[str, typer.Option(help="kfold:K, holdout:F or none.")] = "kfold:5",
+    report: Annotated[Path | None, typer.Option(help="Also write an HTML report here.")] = None,
+    max_evaluations: Annotated[
+        int | None, typer.Option(help="Residual evaluations allowed to each nonlinear run.")
+    ] = None,
 ) -> None:
     """Identify the robot's errors from measurements and write a calibration file."""
-    from pkmcal import delta_calibration
+    from pkmcal import delta_calibration, delta_identify
+    from pkmcal.delta_problem import fit_rigid
     from pkmcal.files import write_json
-    from pkmcal.measurements import read_measurements
+    from pkmcal.measurements import read_measurements, read_registration
     from pkmcal.robotfile import load_robot
 
     if model not in delta_calibration.MODELS:
         raise PkmcalError(f"--model must be one of {', '.join(delta_calibration.MODELS)}, got {model!r}")
     if method not in delta_calibration.METHODS:
         raise PkmcalError(f"--method must be one of {', '.join(delta_calibration.METHODS)}, got {method!r}")
+    if frame not in ("base", "tracker"):
+        raise PkmcalError(f"--frame must be base or tracker, got {frame!r}")
+    if outliers not in delta_identify.OUTLIER_MODES:
+        raise PkmcalError(
+            f"--outliers must be one of {', '.join(delta_identify.OUTLIER_MODES)}, got {outliers!r}"
+        )
+    if registration is not None and frame != "tracker":
+        raise PkmcalError("--registration needs --frame tracker")
+    validation = delta_identify.Validation.parse(validate)
+    fixed = _parse_assignments(fix or [], "--fix", with_std=False)
+    priors = _parse_assignments(prior or [], "--prior", with_std=True)
+    subset = None if only is None else [n.strip() for n in only.split(",") if n.strip()]
     geometry = load_robot(robot)
     meas = read_measurements(measurements)
-    cal = delta_calibration.identify(
+    reg = None
+    reg_info: dict[str, Any] | None = None
+    if registration is not None:
+        base_pts, tracker_pts = read_registration(registration)
+        try:
+            reg, res = fit_rigid(base_pts, tracker_pts)
+        except PkmcalError as exc:
+            raise PkmcalError(f"{registration}: {exc}") from exc
+        reg_info = {
+            "file": str(registration),
+            "points": int(res.size),
+            "residual_rms_mm": float(np.sqrt(np.mean(res**2))),
+            "residual_max_mm": float(np.max(res)),
+            "residuals_mm": res.tolist(),
+        }
+    cal = delta_identify.identify(
         geometry,
         meas,
         model=model,
         method=method,
         sigma_mm=sigma_mm,
         sigma_deg=sigma_deg,
+        frame=frame,  # type: ignore[arg-type]
+        registration=reg,
+        fix=fixed,
+        priors=priors,
+        only=subset,
+        outliers=outliers,
+        outlier_threshold=outlier_threshold,
+        validation=validation,
+        max_evaluations=max_evaluations,
     )
     info = dict(cal.info) | _command_record()
+    if reg_info is not None:
+        info["registration"] = reg_info
+    html = None
+    if report is not None:
+        from pkmcal.report import render_report
+
+        html = render_report(info)
     write_json(out, info)
+    if report is not None and html is not None:
+        from pkmcal.files import atomic_open
+
+        with atomic_open(report) as fh:
+            fh.write(html)
     _print_calibration(info, out)
+    if report is not None:
+        console.print(f"wrote {report}", highlight=False)
+
+
+@app.command("report")
+def report_cmd(
+    calibration: Annotated[Path, typer.Argument(help="Calibration file from identify.")],
+    out: Annotated[Path, typer.Option("--out", help="HTML file to write.")],
+) -> None:
+    """Write a self-contained HTML report of a calibration file."""
+    import json
+
+    from pkmcal.report import write_report
+
+    try:
+        data = json.loads(calibration.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise PkmcalError(f"cannot read calibration file {calibration}: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise PkmcalError(f"calibration file {calibration} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise PkmcalError(f"calibration file {calibration} must hold a JSON object")
+    try:
+        write_report(data, out)
+    except PkmcalError as exc:
+        raise PkmcalError(f"{calibration}: {exc}") from exc
+    console.print(f"wrote {out}", highlight=False)
 
 
 def _print_calibration(info: dict[str, Any], out: Path) -> None:
@@ -274,6 +404,31 @@ def _print_calibration(info: dict[str, Any], out: Path) -> None:
             f"cost {c['cost']:.6g}: {c['message']}",
             highlight=False,
         )
+    flagged = info.get("outliers", {}).get("poses", [])
+    if flagged:
+        mode = info["outliers"]["mode"]
+        names = ", ".join(f"{o['pose']} ({o['residual_sigma']:.3g} sigma)" for o in flagged)
+        action = {"flag": "kept in the fit", "drop": "left out of the fit", "robust": "down-weighted"}[mode]
+        console.print(f"[bold yellow]outlier poses[/bold yellow] ({action}): {names}", highlight=False)
+    v = info.get("validation", {})
+    if "achieved_rms_mm" in v:
+        console.print(
+            f"validation ({v['kind']}, {v['folds']} fold(s), {v['points']} held-out points): achieved RMS "
+            f"{v['achieved_rms_mm']:.4g} mm, predicted {v['predicted_rms_mm']:.4g} mm "
+            f"(ratio {v['ratio']:.3g})",
+            highlight=False,
+        )
+    elif "skipped" in v:
+        console.print(f"validation skipped: {v['skipped']}", highlight=False)
+    fe = info.get("frame_estimate")
+    if fe:
+        console.print(
+            f"base-from-tracker: rotation {np.round(fe['base_from_tracker_rotation_deg'], 5).tolist()} deg, "
+            f"translation {np.round(fe['base_from_tracker_translation_mm'], 4).tolist()} mm ({fe['source']})",
+            highlight=False,
+        )
+        if fe.get("warning"):
+            console.print(f"[bold yellow]warning:[/bold yellow] {fe['warning']}", highlight=False)
     console.print(f"wrote {out}", highlight=False)
 
 

@@ -114,6 +114,8 @@ class DeltaGeometry:
         ``2d``, distance between the two rods of a parallelogram (not used by the simplified model).
     tcp : tuple of 3 float
         Tool vector ``t`` from ``O_p`` to the TCP, plate frame.
+    targets : tuple of (str, (x, y, z))
+        Named measurement targets (reflectors) on the plate, plate frame (mm); may be empty.
 
     The defaults are the nominal geometry; at ``q = 0`` the plate centre is
     ``sqrt(L_B^2 - (R + L_A - r)^2) = 893.31`` mm below the base.
@@ -131,10 +133,11 @@ class DeltaGeometry:
     platform_radius: float = 48.02
     rod_spacing: float = 100.0
     tcp: tuple[float, float, float] = (0.0, 0.0, -100.0)
+    targets: tuple[tuple[str, tuple[float, float, float]], ...] = ()
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            if f.name == "tcp":
+            if f.name in ("tcp", "targets"):
                 continue
             value = getattr(self, f.name)
             try:
@@ -148,6 +151,31 @@ class DeltaGeometry:
         if tcp.shape != (3,) or not np.all(np.isfinite(tcp)):
             raise PkmcalError(f"DeltaGeometry.tcp must be 3 finite numbers (mm), got {self.tcp!r}")
         object.__setattr__(self, "tcp", (float(tcp[0]), float(tcp[1]), float(tcp[2])))
+        clean = []
+        for item in self.targets:
+            try:
+                name, point = item
+                vec = np.asarray(point, dtype=float)
+            except (TypeError, ValueError):
+                raise PkmcalError(
+                    f"DeltaGeometry.targets entries must be (name, [x, y, z]), got {item!r}"
+                ) from None
+            if not isinstance(name, str) or not name or vec.shape != (3,) or not np.all(np.isfinite(vec)):
+                raise PkmcalError(f"DeltaGeometry.targets: {item!r} must be a name and 3 finite numbers (mm)")
+            clean.append((name, (float(vec[0]), float(vec[1]), float(vec[2]))))
+        names = [n for n, _ in clean]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise PkmcalError(f"DeltaGeometry.targets: duplicated target name(s) {', '.join(dup)}")
+        object.__setattr__(self, "targets", tuple(clean))
+
+    def target(self, name: str) -> FloatArray:
+        """Position of the named plate target, plate frame (mm), shape (3,)."""
+        for n, p in self.targets:
+            if n == name:
+                return np.array(p, dtype=float)
+        known = ", ".join(n for n, _ in self.targets) or "none defined"
+        raise PkmcalError(f"unknown target {name!r} (the robot file's [targets]: {known})")
 
     @property
     def tool(self) -> FloatArray:

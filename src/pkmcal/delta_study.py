@@ -13,11 +13,14 @@ from pkmcal import delta
 from pkmcal.compensation import compensation_accuracy, tcp_standard_deviation
 from pkmcal.delta_calibration import (
     Calibration,
-    identify,
+    CompensationMethod,
+    Method,
+    Model,
     random_errors,
     simulate_measurements,
     workspace_joints,
 )
+from pkmcal.delta_identify import Validation, identify
 from pkmcal.delta_simplified import DeltaGeometry
 from pkmcal.errors import PkmcalError
 from pkmcal.nonlinear import NOISELESS_SIGMA
@@ -34,7 +37,7 @@ STRATEGIES = (
     "nonlinear_position_only",
 )
 #: Which identification and compensation each calibrated strategy uses: (model, data, method, compensation).
-RECIPES = {
+RECIPES: dict[str, tuple[Model, str, Method, CompensationMethod]] = {
     "classical": ("simplified", "positions", "nonlinear", "exact"),
     "improved": ("complete", "full", "first-order", "approx"),
     "nonlinear": ("complete", "full", "nonlinear", "exact"),
@@ -124,10 +127,11 @@ def run_delta_study(config: DeltaStudyConfig | None = None) -> DeltaStudyResult:
         cal[name] = identify(
             g,
             data[kind],
-            model=model,  # type: ignore[arg-type]
-            method=method,  # type: ignore[arg-type]
+            model=model,
+            method=method,
             sigma_mm=sigma_mm,
             sigma_deg=sigma_deg,
+            validation=Validation("none"),
         )
     q_eval = workspace_joints(g, cfg.eval_poses, rng)
     noiseless = cfg.noise_mm == 0 and cfg.noise_deg == 0
@@ -139,7 +143,7 @@ def run_delta_study(config: DeltaStudyConfig | None = None) -> DeltaStudyResult:
         x_t = delta.forward_complete(q_eval, gh).tcp
         joints = {"none": q_eval}
         for name, (_, _, _, comp) in RECIPES.items():
-            joints[name] = cal[name].compensate(x_t, gh, method=comp)  # type: ignore[arg-type]
+            joints[name] = cal[name].compensate(x_t, gh, method=comp)
         targets[h] = x_t
         errors[h] = {
             s: np.linalg.norm(delta.forward_complete(joints[s], gh, dk).tcp - x_t, axis=1) for s in STRATEGIES

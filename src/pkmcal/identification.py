@@ -23,8 +23,16 @@ from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout
 
 #: Default rank tolerance on the unit-norm, weighted columns (the residual of a column after projection
-#: on the columns already in the base, relative to its own norm).
+#: on the columns already in the base, relative to its own norm): the numerical rank.
 DEFAULT_RANK_TOL = 1e-8
+#: Rank tolerance of the first-order identification. Away from the nominal geometry (a fixed parameter,
+#: for example, tilts the plate at the linearisation point) first-order dependent directions become
+#: independent by a hair (residuals of 1e-9 to 1e-7); fitted, they take absurd values. A direction below
+#: this tolerance would have a standard deviation a million times that of its column alone.
+LINEAR_RANK_TOL = 1e-6
+#: Largest standard deviation (internal units) of an identified parameter: a parameter the data determine
+#: worse than this (given the others) is reported as poorly determined and left out of the base.
+DEFAULT_MAX_STD = {"mm": 1.0, "rad": float(np.radians(0.1))}
 
 
 @dataclass(frozen=True)
@@ -43,6 +51,9 @@ class Identifiability:
         ``dk_b + sum_j coefficient_bj * dk_j``.
     no_effect : tuple of str
         Parameters whose column is zero: the data cannot see them at all.
+    poorly_determined : tuple of str
+        Numerically independent parameters left out of the base because the data determine them with a
+        standard deviation above ``max_std`` (see :func:`analyse_identifiability`).
     condition_number : float
         Condition number of the weighted base matrix with unit-norm columns.
     singular_values : ndarray, shape (b,)
@@ -55,6 +66,7 @@ class Identifiability:
     no_effect: tuple[str, ...]
     condition_number: float
     singular_values: FloatArray = field(repr=False)
+    poorly_determined: tuple[str, ...] = ()
 
     @property
     def rank(self) -> int:
@@ -131,6 +143,8 @@ def analyse_identifiability(
     *,
     priority: Sequence[str] | None = None,
     tol: float = DEFAULT_RANK_TOL,
+    max_std: dict[str, float] | None = None,
+    combinations: bool = True,
 ) -> Identifiability:
     """Find the base of identifiable parameters by QR with column pivoting.
 
@@ -149,6 +163,12 @@ def analyse_identifiability(
     tol : float
         Rank tolerance: a column enters the base when its residual after projection on the columns already
         chosen exceeds ``tol`` times its norm (columns are unit-norm at that point).
+    max_std : dict, optional
+        ``{"mm": ..., "rad": ...}``: after the rank selection, drop from the base, worst first, every
+        parameter whose standard deviation (from the base's covariance, with ``row_sigma`` as the noise)
+        exceeds this. Off by default.
+    combinations : bool
+        Compute the absorbed combinations (``False`` when only the base is wanted).
 
     Returns
     -------
@@ -187,18 +207,21 @@ def analyse_identifiability(
         if res > tol:
             basis.append(v / res)
             chosen.append(j)
+    poor: list[int] = []
+    if max_std is not None and chosen:
+        limit = np.array([max_std[u] for u in layout.units])
+        keep = sorted(chosen)
+        while keep:
+            std = np.sqrt(np.diag(covariance_of(W[:, keep])))
+            ratio = std / limit[keep]
+            worst = int(np.argmax(ratio))
+            if ratio[worst] <= 1.0:
+                break
+            poor.append(keep.pop(worst))
+        chosen = keep
     base = tuple(sorted(chosen))
 
-    Sb = W[:, list(base)]
-    absorbed: dict[str, dict[str, float]] = {}
-    for j in range(layout.size):
-        if j in base or not active[j]:
-            continue
-        c, *_ = np.linalg.lstsq(Sb, W[:, j], rcond=None)
-        contrib = np.abs(c) * norms[list(base)] / norms[j]
-        absorbed[layout.names[j]] = {
-            layout.names[b]: float(cb) for b, cb, w in zip(base, c, contrib, strict=True) if w > 1e-8
-        }
+    absorbed = absorbed_combinations(W, layout, base, threshold=1e-8) if combinations else {}
     sv = np.linalg.svd(Wn[:, list(base)], compute_uv=False)
     cond = float(sv[0] / sv[-1]) if sv.size else float("inf")
     return Identifiability(
@@ -208,7 +231,38 @@ def analyse_identifiability(
         no_effect=no_effect,
         condition_number=cond,
         singular_values=sv,
+        poorly_determined=tuple(layout.names[j] for j in sorted(poor)),
     )
+
+
+def absorbed_combinations(
+    W: FloatArray, layout: ParameterLayout, base: tuple[int, ...], threshold: float
+) -> dict[str, dict[str, float]]:
+    """``{other: {base name: c}}`` with ``column_other ~ sum_b c_b column_b`` (one least-squares solve).
+
+    Coefficients whose contribution (relative to the other column's norm) is below ``threshold`` are left
+    out; zero columns are skipped.
+    """
+    norms = np.linalg.norm(W, axis=0)
+    others = [j for j in range(layout.size) if j not in base and norms[j] > 0]
+    if not others or not base:
+        return {}
+    C, *_ = np.linalg.lstsq(W[:, list(base)], W[:, others], rcond=None)
+    out: dict[str, dict[str, float]] = {}
+    for col, j in enumerate(others):
+        contrib = np.abs(C[:, col]) * norms[list(base)] / norms[j]
+        out[layout.names[j]] = {
+            layout.names[b]: float(C[k, col]) for k, b in enumerate(base) if contrib[k] > threshold
+        }
+    return out
+
+
+def covariance_of(A: FloatArray) -> FloatArray:
+    """``(A^T A)^-1`` through a QR decomposition of the column-scaled ``A`` (shape (M, b))."""
+    cs = np.linalg.norm(A, axis=0)
+    R = np.linalg.qr(A / cs, mode="r")
+    Rinv = scipy.linalg.solve_triangular(R, np.eye(A.shape[1]))
+    return (Rinv @ Rinv.T) / np.outer(cs, cs)
 
 
 def _weighted(S: FloatArray, row_sigma: ArrayLike | None) -> FloatArray:
@@ -328,7 +382,8 @@ def identify_linear(
     row_units: Sequence[str],
     *,
     priority: Sequence[str] | None = None,
-    tol: float = DEFAULT_RANK_TOL,
+    tol: float = LINEAR_RANK_TOL,
+    max_std: dict[str, float] | None = DEFAULT_MAX_STD,
 ) -> LinearIdentification:
     """Identify the base errors by weighted least squares, eqs. (23)-(26).
 
@@ -344,8 +399,9 @@ def identify_linear(
         Measurement noise standard deviation of each row (mm or rad).
     row_units : sequence of str, length M
         ``"mm"`` or ``"rad"`` for each row, for the residual statistics.
-    priority, tol
-        See :func:`analyse_identifiability`.
+    priority, tol, max_std
+        See :func:`analyse_identifiability` (``max_std`` on by default here: a parameter the data cannot
+        determine to 1 mm / 0.1 deg is not fitted).
 
     Returns
     -------
@@ -359,13 +415,14 @@ def identify_linear(
         raise PkmcalError("measured deviations dX_G contain non-finite values")
     if len(row_units) != S.shape[0]:
         raise PkmcalError(f"row_units must have {S.shape[0]} entries, got {len(row_units)}")
-    ident = analyse_identifiability(S, layout, row_sigma, priority=priority, tol=tol)
+    ident = analyse_identifiability(S, layout, row_sigma, priority=priority, tol=tol, max_std=max_std)
     b = ident.rank
     M = S.shape[0]
-    if M <= b:
+    numeric = b + len(ident.poorly_determined)
+    if M <= numeric:
         raise PkmcalError(
-            f"too few measurements: {M} equations for {b} identifiable parameters; "
-            f"at least {b + 1} are needed (more poses, or fewer parameters)"
+            f"too few measurements: {M} equations for {numeric} identifiable parameters; "
+            f"at least {numeric + 1} are needed (more poses, or fewer parameters)"
         )
     sig = np.asarray(row_sigma, dtype=float)
     A = S[:, list(ident.base)] / sig[:, None]

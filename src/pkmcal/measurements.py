@@ -1,8 +1,10 @@
 """Measurement and target files (CSV with a header).
 
 Measurements: ``q1,q2,q3,x,y,z`` and optionally ``rx,ry,rz``. Joints in degrees; TCP position in mm, base
-frame; plate orientation as a rotation vector (axis times angle) in degrees, base frame. Extra columns are
-ignored; a missing column, an empty, NaN or non-numeric cell is an error naming the file, row and column.
+frame; plate orientation as a rotation vector (axis times angle) in degrees, base frame. Or, with targets
+on the plate, ``pose,target,q1,q2,q3,x,y,z``: one row per pose and target, the target's measured position.
+Extra columns are ignored; a missing column, an empty, NaN or non-numeric cell is an error naming the
+file, row and column.
 Targets: ``x,y,z`` (mm, base frame). Joints out: ``q1,q2,q3`` (degrees).
 
 Rows are numbered as a spreadsheet shows them: the header is row 1, the first data row is row 2.
@@ -42,12 +44,31 @@ class Measurements:
         Measured plate rotation vector (rad), base frame; ``None`` for position-only data.
     source : str
         Where they came from (file name), for messages.
+    labels : tuple of str, optional
+        Name of each pose in messages and reports: the ``pose`` column where the file has one, else the
+        1-based data row (the header is row 0 for this count: the first pose is ``"1"``).
+    target_pose : ndarray of int, shape (M,), optional
+        For target measurements: the pose (index into ``q``) of each measured target; ``position`` is then
+        ``None``.
+    target_names : tuple of str, length M
+    target_position : ndarray, shape (M, 3)
+        Measured target positions (mm).
     """
 
     q: FloatArray
-    position: FloatArray
+    position: FloatArray | None
     rotvec: FloatArray | None
     source: str = "measurements"
+    labels: tuple[str, ...] = ()
+    target_pose: np.ndarray | None = None
+    target_names: tuple[str, ...] = ()
+    target_position: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        if not self.labels:
+            object.__setattr__(self, "labels", tuple(str(k + 1) for k in range(self.q.shape[0])))
+        if len(self.labels) != self.q.shape[0]:
+            raise PkmcalError(f"{self.source}: {len(self.labels)} pose labels for {self.q.shape[0]} poses")
 
     @property
     def n_poses(self) -> int:
@@ -58,6 +79,34 @@ class Measurements:
     def position_only(self) -> bool:
         """True when the plate orientation was not measured."""
         return self.rotvec is None
+
+    @property
+    def has_targets(self) -> bool:
+        """True for measurements of named targets (``pose,target,...`` files)."""
+        return self.target_pose is not None
+
+    def subset(self, poses: np.ndarray) -> Measurements:
+        """The measurements of the poses ``poses`` (indices), with their labels and targets."""
+        idx = np.asarray(poses, dtype=int)
+        keep_t: np.ndarray | None = None
+        remap = -np.ones(self.n_poses, dtype=int)
+        remap[idx] = np.arange(idx.size)
+        if self.target_pose is not None:
+            keep_t = np.nonzero(remap[self.target_pose] >= 0)[0]
+        return Measurements(
+            q=self.q[idx],
+            position=None if self.position is None else self.position[idx],
+            rotvec=None if self.rotvec is None else self.rotvec[idx],
+            source=self.source,
+            labels=tuple(self.labels[i] for i in idx),
+            target_pose=None
+            if keep_t is None or self.target_pose is None
+            else remap[self.target_pose[keep_t]],
+            target_names=() if keep_t is None else tuple(self.target_names[i] for i in keep_t),
+            target_position=None
+            if keep_t is None or self.target_position is None
+            else self.target_position[keep_t],
+        )
 
 
 def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
@@ -117,7 +166,11 @@ def read_measurements(path: str | Path) -> Measurements:
     header, data = _read_table(p)
     if not data:
         raise PkmcalError(f"{p} has a header but no data rows")
-    q = np.radians(_columns(p, header, data, JOINT_COLUMNS))
+    if "pose" in header or "target" in header:
+        return _read_target_measurements(p, header, data)
+    q_deg = _columns(p, header, data, JOINT_COLUMNS)
+    _check_degrees(p, q_deg)
+    q = np.radians(q_deg)
     pos = _columns(p, header, data, POSITION_COLUMNS)
     present = [c for c in ORIENTATION_COLUMNS if c in header]
     rot = None
@@ -130,6 +183,92 @@ def read_measurements(path: str | Path) -> Measurements:
             )
         rot = np.radians(_columns(p, header, data, ORIENTATION_COLUMNS))
     return Measurements(q=q, position=pos, rotvec=rot, source=str(p))
+
+
+#: Joint values whose largest magnitude is below this (deg) over several poses look like radians.
+RADIANS_LIKE_DEG = 1.6
+
+
+def _check_degrees(path: Path, q_deg: FloatArray) -> None:
+    """Refuse joints that look like radians: all within +-1.6 'degrees' over three or more poses."""
+    if q_deg.shape[0] >= 3 and 0 < np.max(np.abs(q_deg)) <= RADIANS_LIKE_DEG:
+        raise PkmcalError(
+            f"{path}: joint columns q1,q2,q3 look like radians (largest |q| = {np.max(np.abs(q_deg)):.4g} "
+            f"over {q_deg.shape[0]} poses); they must be in degrees"
+        )
+
+
+def _read_target_measurements(p: Path, header: list[str], data: list[list[str]]) -> Measurements:
+    """``pose,target,q1,q2,q3,x,y,z`` rows: group by pose, check the joints agree within a pose."""
+    for col in ("pose", "target"):
+        if col not in header:
+            raise PkmcalError(f"{p}: target measurements need both columns pose and target; missing: {col}")
+    present = [c for c in ORIENTATION_COLUMNS if c in header]
+    if present:
+        raise PkmcalError(
+            f"{p}: columns {','.join(present)} are not read with pose,target rows: with targets on the plate "
+            "the orientation follows from the target positions"
+        )
+    qd = _columns(p, header, data, JOINT_COLUMNS)
+    _check_degrees(p, qd)
+    pos = _columns(p, header, data, POSITION_COLUMNS)
+    ip, it = header.index("pose"), header.index("target")
+    labels: list[str] = []
+    first_row: dict[str, int] = {}
+    pose_of_row = np.empty(len(data), dtype=int)
+    names: list[str] = []
+    seen: set[tuple[str, str]] = set()
+    for r, row in enumerate(data):
+        pose = row[ip].strip() if ip < len(row) else ""
+        target = row[it].strip() if it < len(row) else ""
+        if not pose:
+            raise PkmcalError(f"{p}, row {r + 2}, column pose: empty cell")
+        if not target:
+            raise PkmcalError(f"{p}, row {r + 2}, column target: empty cell")
+        if (pose, target) in seen:
+            raise PkmcalError(f"{p}, row {r + 2}: target {target!r} of pose {pose!r} is measured twice")
+        seen.add((pose, target))
+        if pose not in first_row:
+            first_row[pose] = r
+            labels.append(pose)
+        k = labels.index(pose)
+        pose_of_row[r] = k
+        r0 = first_row[pose]
+        if np.max(np.abs(qd[r] - qd[r0])) > 1e-6:
+            raise PkmcalError(
+                f"{p}, row {r + 2}: joints of pose {pose!r} differ from its row {r0 + 2} "
+                f"({qd[r].tolist()} vs {qd[r0].tolist()} deg)"
+            )
+        names.append(target)
+    q = np.radians(np.array([qd[first_row[lab]] for lab in labels]))
+    return Measurements(
+        q=q,
+        position=None,
+        rotvec=None,
+        source=str(p),
+        labels=tuple(labels),
+        target_pose=pose_of_row,
+        target_names=tuple(names),
+        target_position=pos,
+    )
+
+
+REGISTRATION_COLUMNS = ("x_base", "y_base", "z_base", "x", "y", "z")
+
+
+def read_registration(path: str | Path) -> tuple[FloatArray, FloatArray]:
+    """Registration points: ``x_base,y_base,z_base,x,y,z`` (mm): base coordinates and tracker coordinates.
+
+    Returns
+    -------
+    base, tracker : ndarray, shape (K, 3)
+    """
+    p = Path(path)
+    header, data = _read_table(p)
+    if len(data) < 3:
+        raise PkmcalError(f"{p}: a registration needs at least 3 points (rows), got {len(data)}")
+    v = _columns(p, header, data, REGISTRATION_COLUMNS)
+    return v[:, :3], v[:, 3:]
 
 
 def read_targets(path: str | Path) -> FloatArray:
@@ -148,6 +287,13 @@ def _fmt(v: float) -> str:
 def write_measurements(path: str | Path, m: Measurements) -> None:
     """Write measurements to CSV (degrees, mm), atomically."""
 
+    if m.has_targets:
+        _write_target_measurements(Path(path), m)
+        return
+    if m.position is None:
+        raise PkmcalError("measurements have neither TCP positions nor targets")
+    position = m.position
+
     def writer(fh: IO[Any]) -> None:
         w = csv.writer(fh, lineterminator="\n")
         cols = list(JOINT_COLUMNS + POSITION_COLUMNS)
@@ -157,12 +303,26 @@ def write_measurements(path: str | Path, m: Measurements) -> None:
         qd = np.degrees(m.q)
         rd = None if m.rotvec is None else np.degrees(m.rotvec)
         for k in range(m.n_poses):
-            row = [*map(_fmt, qd[k]), *map(_fmt, m.position[k])]
+            row = [*map(_fmt, qd[k]), *map(_fmt, position[k])]
             if rd is not None:
                 row += list(map(_fmt, rd[k]))
             w.writerow(row)
 
     write_with(Path(path), writer)
+
+
+def _write_target_measurements(path: Path, m: Measurements) -> None:
+    assert m.target_pose is not None and m.target_position is not None
+    tp, pos = m.target_pose, m.target_position
+
+    def writer(fh: IO[Any]) -> None:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(("pose", "target", *JOINT_COLUMNS, *POSITION_COLUMNS))
+        qd = np.degrees(m.q)
+        for k in range(tp.size):
+            w.writerow([m.labels[tp[k]], m.target_names[k], *map(_fmt, qd[tp[k]]), *map(_fmt, pos[k])])
+
+    write_with(path, writer)
 
 
 def write_joints(path: str | Path, q: FloatArray) -> None:

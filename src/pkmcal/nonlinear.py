@@ -29,18 +29,21 @@ from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
 from pkmcal.identification import (
+    DEFAULT_MAX_STD,
     DEFAULT_RANK_TOL,
     Identifiability,
     LinearIdentification,
+    absorbed_combinations,
     analyse_identifiability,
+    covariance_of,
 )
 from pkmcal.params import FloatArray, ParameterLayout
 
-#: Default largest standard deviation (internal units) of a parameter freed in the nonlinear fit.
-DEFAULT_MAX_STD = {"mm": 1.0, "rad": float(np.radians(0.1))}
 #: Weight (standard deviation, mm or deg) given to rows of noiseless simulated data: weights need a positive
 #: sigma, and it must be small enough that every parameter with an effect counts as determined.
 NOISELESS_SIGMA = 1e-9
+#: Scale of the robust loss, in units of the measurement noise: residuals beyond 3 sigma are down-weighted.
+ROBUST_SCALE = 3.0
 #: Outer iterations (re-selections of the free set) before giving up.
 MAX_OUTER = 8
 #: After this many rounds the free set may only shrink, which guarantees that the selection settles.
@@ -152,26 +155,18 @@ def select_free(
     tuple of int
         Indices of the free parameters, in layout order.
     """
-    ident = analyse_identifiability(S_w, layout, priority=priority, tol=tol)
+    ident = analyse_identifiability(S_w, layout, priority=priority, tol=tol, combinations=False)
     free = list(ident.base)
     limit = np.array([max_std[u] for u in layout.units])
     limit[list(current)] *= HYSTERESIS
     while free:
-        std = np.sqrt(np.diag(_covariance(S_w[:, free])))
+        std = np.sqrt(np.diag(covariance_of(S_w[:, free])))
         ratio = std / limit[free]
         worst = int(np.argmax(ratio))
         if ratio[worst] <= 1.0:
             break
         del free[worst]
     return tuple(free)
-
-
-def _covariance(A: FloatArray) -> FloatArray:
-    """``(A^T A)^-1`` through a QR decomposition of the column-scaled ``A``."""
-    cs = np.linalg.norm(A, axis=0)
-    R = np.linalg.qr(A / cs, mode="r")
-    Rinv = np.linalg.solve(R, np.eye(A.shape[1]))
-    return (Rinv @ Rinv.T) / np.outer(cs, cs)
 
 
 def identify_nonlinear(
@@ -186,6 +181,7 @@ def identify_nonlinear(
     priority: Sequence[str] | None = None,
     tol: float = DEFAULT_RANK_TOL,
     max_evaluations: int | None = None,
+    loss: str = "linear",
 ) -> NonlinearIdentification:
     """Fit the exact model to the measurements by iterated weighted least squares.
 
@@ -205,6 +201,9 @@ def identify_nonlinear(
         See :func:`select_free`; :data:`DEFAULT_MAX_STD` by default.
     max_evaluations : int, optional
         Residual evaluations allowed to each ``least_squares`` run (SciPy's default by default).
+    loss : str
+        ``"linear"`` (least squares, Levenberg-Marquardt) or a robust loss of ``least_squares`` such as
+        ``"huber"`` (trust-region reflective, ``f_scale`` = :data:`ROBUST_SCALE` weighted units).
 
     Raises
     ------
@@ -232,7 +231,7 @@ def identify_nonlinear(
         held = start.copy()
         held[list(free)] = dk[list(free)]
         dk = held
-        result = _fit(residual, jacobian, sig, dk, list(free), max_evaluations)
+        result = _fit(residual, jacobian, sig, dk, list(free), max_evaluations, loss)
         evaluations += int(result.nfev)
         jacobians += int(result.njev or 0)
         if result.status <= 0:
@@ -256,9 +255,9 @@ def identify_nonlinear(
     assert result is not None
     idx = list(free)
     S_w = jacobian(dk) / sig[:, None]
-    cov = _covariance(S_w[:, idx])
+    cov = covariance_of(S_w[:, idx])
     after = residual(dk)
-    ident_all = analyse_identifiability(S_w, layout, tol=tol)
+    ident_all = analyse_identifiability(S_w, layout, tol=tol, combinations=False)
     ident = _free_identifiability(S_w, layout, free, ident_all)
     sigma0 = float(np.sqrt(np.sum((after / sig) ** 2) / (M - len(idx))))
     conv = Convergence(
@@ -280,7 +279,7 @@ def identify_nonlinear(
         dk=dk,
         convergence=conv,
         crb_base=ident_all.base,
-        crb_covariance=_covariance(S_w[:, list(ident_all.base)]),
+        crb_covariance=covariance_of(S_w[:, list(ident_all.base)]),
     )
 
 
@@ -291,6 +290,7 @@ def _fit(
     dk: FloatArray,
     idx: list[int],
     max_evaluations: int | None,
+    loss: str = "linear",
 ) -> scipy.optimize.OptimizeResult:
     """One Levenberg-Marquardt run over the parameters ``idx``, the others held at ``dk``."""
     held = dk.copy()
@@ -306,17 +306,19 @@ def _fit(
     def jac(p: FloatArray) -> FloatArray:
         return -jacobian(full(p))[:, idx] / sig[:, None]
 
+    robust = {} if loss == "linear" else {"loss": loss, "f_scale": ROBUST_SCALE}
     try:
         return scipy.optimize.least_squares(
             fun,
             held[idx],
             jac=jac,
-            method="lm",
+            method="lm" if loss == "linear" else "trf",
             x_scale="jac",
             xtol=1e-12,
             ftol=1e-12,
             gtol=1e-12,
             max_nfev=max_evaluations,
+            **robust,
         )
     except PkmcalError as exc:
         raise PkmcalError(f"nonlinear identification failed: {exc}") from exc
@@ -327,16 +329,8 @@ def _free_identifiability(
 ) -> Identifiability:
     """Identifiability record for the free set (combinations to first order at the solution)."""
     norms = np.linalg.norm(S_w, axis=0)
-    absorbed: dict[str, dict[str, float]] = {}
+    absorbed = absorbed_combinations(S_w, layout, free, threshold=1e-3)
     Sb = S_w[:, list(free)]
-    for j in range(layout.size):
-        if j in free or norms[j] == 0.0:
-            continue
-        c, *_ = np.linalg.lstsq(Sb, S_w[:, j], rcond=None)
-        contrib = np.abs(c) * norms[list(free)] / norms[j]
-        absorbed[layout.names[j]] = {
-            layout.names[b]: float(cb) for b, cb, w in zip(free, c, contrib, strict=True) if w > 1e-3
-        }
     sv = np.linalg.svd(Sb / norms[list(free)], compute_uv=False)
     return Identifiability(
         layout=layout,

@@ -9,6 +9,8 @@ rod_length = 1105.93
 platform_radius = 48.02
 rod_spacing = 100.0
 tcp = [0.0, 0.0, -100.0]   # tool point in the plate frame
+[targets]            # optional: measurement targets on the plate, plate frame, mm
+T1 = [60.0, 0.0, -20.0]
 ```
 """
 
@@ -66,7 +68,7 @@ def robot_from_dict(data: dict[str, Any], source: str = "robot") -> DeltaGeometr
     geo = data.get("geometry")
     if not isinstance(geo, dict):
         raise PkmcalError(f"{source}: missing table [geometry]")
-    known = {f.name for f in fields(DeltaGeometry)}
+    known = {f.name for f in fields(DeltaGeometry)} - {"targets"}
     unknown = sorted(set(geo) - known)
     if unknown:
         raise PkmcalError(
@@ -87,6 +89,22 @@ def robot_from_dict(data: dict[str, Any], source: str = "robot") -> DeltaGeometr
             if not _is_number(v):
                 raise PkmcalError(f"{source}: geometry.{name} must be a number (mm), got {v!r}")
             values[name] = float(v)
+    targets = data.get("targets", {})
+    if not isinstance(targets, dict):
+        raise PkmcalError(f"{source}: [targets] must be a table of name = [x, y, z] (mm, plate frame)")
+    tlist = []
+    for name, v in targets.items():
+        if not (isinstance(v, list) and len(v) == 3 and all(_is_number(c) for c in v)):
+            raise PkmcalError(
+                f"{source}: targets.{name} must be a list of 3 numbers (mm, plate frame), got {v!r}"
+            )
+        tlist.append((str(name), (float(v[0]), float(v[1]), float(v[2]))))
+    unknown_top = sorted(set(data) - {"kind", "geometry", "targets"})
+    if unknown_top:
+        raise PkmcalError(
+            f"{source}: unknown key(s) {', '.join(unknown_top)} (expected kind, [geometry], [targets])"
+        )
+    values["targets"] = tuple(tlist)
     try:
         return DeltaGeometry(**values)
     except PkmcalError as exc:
@@ -101,7 +119,11 @@ def robot_to_dict(geometry: DeltaGeometry) -> dict[str, Any]:
     """The robot file content of ``geometry`` as a dict (``kind`` and ``geometry``)."""
     g = asdict(geometry)
     g["tcp"] = list(geometry.tcp)
-    return {"kind": "delta", "geometry": g}
+    del g["targets"]
+    out: dict[str, Any] = {"kind": "delta", "geometry": g}
+    if geometry.targets:
+        out["targets"] = {name: list(p) for name, p in geometry.targets}
+    return out
 
 
 def robot_to_toml(geometry: DeltaGeometry) -> str:
@@ -111,6 +133,9 @@ def robot_to_toml(geometry: DeltaGeometry) -> str:
     for f in fields(DeltaGeometry):
         if f.name == "tcp":
             lines.append(f"tcp = [{', '.join(repr(float(c)) for c in g['tcp'])}]  # tool point, plate frame")
-        else:
+        elif f.name != "targets":
             lines.append(f"{f.name} = {float(g[f.name])!r}")
+    if geometry.targets:
+        lines += ["", "[targets]  # plate frame, mm"]
+        lines += [f"{name} = [{', '.join(repr(float(c)) for c in p)}]" for name, p in geometry.targets]
     return "\n".join(lines) + "\n"
