@@ -10,6 +10,7 @@ from typing import IO, Annotated, Any
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from pkmcal.errors import PkmcalError
@@ -468,10 +469,23 @@ def compensate(
     try:
         q = cal.compensate(x, geometry, method=method)
     except PkmcalError as exc:
-        raise PkmcalError(f"{targets}: {exc}") from exc
+        raise PkmcalError(f"{targets}: {_failing_rows(cal, x, geometry, method) or exc}") from exc
     write_joints(out, q)
     used = method if cal.model == "complete" else "closed-form IPR_S of the classical model"
     console.print(f"wrote {q.shape[0]} joint rows to {out} ({cal.model} model, {used})", highlight=False)
+
+
+def _failing_rows(cal: Any, x: Any, geometry: Any, method: str) -> str:
+    """On the failure path only: which target rows cannot be compensated, and why (first five)."""
+    bad = []
+    for k in range(x.shape[0]):
+        try:
+            cal.compensate(x[k : k + 1], geometry, method=method)
+        except PkmcalError as exc:
+            bad.append(f"row {k + 2} (x, y, z = {', '.join(f'{v:g}' for v in x[k])} mm): {exc}")
+        if len(bad) == 5:
+            break
+    return "; ".join(bad)
 
 
 @reproduce_app.command("delta")
@@ -538,5 +552,5 @@ def main() -> None:
     try:
         app()
     except PkmcalError as exc:
-        err_console.print(f"[bold red]error:[/bold red] {exc}", highlight=False, soft_wrap=True)
+        err_console.print(f"[bold red]error:[/bold red] {escape(str(exc))}", highlight=False, soft_wrap=True)
         sys.exit(2)

@@ -326,6 +326,13 @@ def _solve(spec: _Spec, m: Measurements, loss: str = "linear", warm: _Fit | None
     linear = identify_linear(jacobian(zero), residual(zero), sub, sig, units)
     final: LinearIdentification = linear
     p = linear.full_vector()
+    try:
+        residual(p)
+    except PkmcalError as exc:
+        raise PkmcalError(
+            f"the first-order solution is not a robot that can reach the measured poses ({exc}); the data do "
+            "not fit this robot: check the units (degrees, mm), the frame and the robot file"
+        ) from exc
     if warm is not None and spec.method == "nonlinear":
         p = warm.theta_for(problem)[idx]
     if spec.method == "nonlinear":

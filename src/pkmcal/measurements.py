@@ -168,6 +168,7 @@ def read_measurements(path: str | Path) -> Measurements:
         raise PkmcalError(f"{p} has a header but no data rows")
     if "pose" in header or "target" in header:
         return _read_target_measurements(p, header, data)
+    _columns(p, header, [], JOINT_COLUMNS + POSITION_COLUMNS)  # all missing columns named at once
     q_deg = _columns(p, header, data, JOINT_COLUMNS)
     _check_degrees(p, q_deg)
     q = np.radians(q_deg)
@@ -209,6 +210,7 @@ def _read_target_measurements(p: Path, header: list[str], data: list[list[str]])
             f"{p}: columns {','.join(present)} are not read with pose,target rows: with targets on the plate "
             "the orientation follows from the target positions"
         )
+    _columns(p, header, [], ("pose", "target", *JOINT_COLUMNS, *POSITION_COLUMNS))
     qd = _columns(p, header, data, JOINT_COLUMNS)
     _check_degrees(p, qd)
     pos = _columns(p, header, data, POSITION_COLUMNS)
