@@ -129,3 +129,28 @@ def test_bad_calibration_dicts() -> None:
     bad = [{"name": "P1x", "value": 0.1, "unit": "deg"}]
     with pytest.raises(PkmcalError, match="unit 'deg', expected 'mm'"):
         calibration_from_dict({"model": "simplified", "robot": robot, "parameters": bad})
+
+
+def test_chunked_targets_equal_the_whole_file_and_name_bad_rows(tmp_path: Path) -> None:
+    from pkmcal.measurements import format_joint_rows, iter_targets
+
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(25, 3)) * 300
+    path = tmp_path / "t.csv"
+    lines = ["note,x,y,z"] + [f"a,{r[0]!r},{r[1]!r},{r[2]!r}" for r in x.tolist()]
+    lines.insert(10, "")  # a blank line is skipped
+    path.write_text("\n".join(lines) + "\n")
+    chunks = list(iter_targets(path, chunk_rows=7))
+    np.testing.assert_array_equal(np.concatenate([c for _, c in chunks]), x)
+    np.testing.assert_array_equal(read_targets(path), x)
+    assert chunks[0][0] == 2 and chunks[1][0] == 9
+    lines[20] = "a,1.0,oops,3.0"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(PkmcalError, match="row 21, column y: 'oops' is not a number"):
+        list(iter_targets(path, chunk_rows=7))
+    # The joint text round-trips exactly (shortest repr, degrees).
+    q = rng.normal(size=(4, 3))
+    back = np.radians(
+        np.array([[float(v) for v in ln.split(",")] for ln in format_joint_rows(q).splitlines()])
+    )
+    np.testing.assert_allclose(back, q, rtol=1e-15)

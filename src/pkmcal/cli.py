@@ -447,7 +447,8 @@ def compensate(
     import json
 
     from pkmcal.delta_calibration import calibration_from_dict
-    from pkmcal.measurements import read_targets, write_joints
+    from pkmcal.files import atomic_open
+    from pkmcal.measurements import JOINT_COLUMNS, format_joint_rows, iter_targets
     from pkmcal.robotfile import load_robot
 
     geometry = load_robot(robot)
@@ -465,24 +466,31 @@ def compensate(
         raise PkmcalError(f"--method must be one of {', '.join(COMPENSATION_METHODS)}, got {method!r}")
     cal = calibration_from_dict(data, source=str(calibration))
     cal.check_robot(geometry)
-    x = read_targets(targets)
-    try:
-        q = cal.compensate(x, geometry, method=method)
-    except PkmcalError as exc:
-        raise PkmcalError(f"{targets}: {_failing_rows(cal, x, geometry, method) or exc}") from exc
-    write_joints(out, q)
+    total = 0
+    # Streamed in chunks: memory stays bounded for any number of targets; the output appears only once
+    # every chunk has been compensated (atomic rename), so an error leaves no half-written file.
+    with atomic_open(out) as fh:
+        fh.write(",".join(JOINT_COLUMNS) + "\n")
+        for first_row, x in iter_targets(targets):
+            try:
+                q = cal.compensate(x, geometry, method=method)
+            except PkmcalError as exc:
+                detail = _failing_rows(cal, x, geometry, method, first_row) or exc
+                raise PkmcalError(f"{targets}: {detail}") from exc
+            fh.write(format_joint_rows(q))
+            total += x.shape[0]
     used = method if cal.model == "complete" else "closed-form IPR_S of the classical model"
-    console.print(f"wrote {q.shape[0]} joint rows to {out} ({cal.model} model, {used})", highlight=False)
+    console.print(f"wrote {total} joint rows to {out} ({cal.model} model, {used})", highlight=False)
 
 
-def _failing_rows(cal: Any, x: Any, geometry: Any, method: str) -> str:
+def _failing_rows(cal: Any, x: Any, geometry: Any, method: str, first_row: int = 2) -> str:
     """On the failure path only: which target rows cannot be compensated, and why (first five)."""
     bad = []
     for k in range(x.shape[0]):
         try:
             cal.compensate(x[k : k + 1], geometry, method=method)
         except PkmcalError as exc:
-            bad.append(f"row {k + 2} (x, y, z = {', '.join(f'{v:g}' for v in x[k])} mm): {exc}")
+            bad.append(f"row {k + first_row} (x, y, z = {', '.join(f'{v:g}' for v in x[k])} mm): {exc}")
         if len(bad) == 5:
             break
     return "; ".join(bad)

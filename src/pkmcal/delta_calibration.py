@@ -13,8 +13,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pkmcal import delta, delta_simplified
-from pkmcal.compensation import compensate_approximate, compensate_exact
+from pkmcal import delta, delta_fast, delta_simplified
 from pkmcal.delta_simplified import CLASSICAL_LAYOUT, DeltaGeometry
 from pkmcal.errors import PkmcalError
 from pkmcal.identification import LinearIdentification
@@ -174,7 +173,15 @@ class Calibration:
 
     def check_robot(self, geometry: DeltaGeometry) -> None:
         """Raise unless ``geometry`` is the robot of this calibration (any tool)."""
-        if replace(geometry, tcp=(0.0, 0.0, 0.0)) != replace(self.geometry, tcp=(0.0, 0.0, 0.0)):
+        a, b = geometry, self.geometry
+        same = (a.base_radius, a.arm_length, a.rod_length, a.platform_radius, a.rod_spacing) == (
+            b.base_radius,
+            b.arm_length,
+            b.rod_length,
+            b.platform_radius,
+            b.rod_spacing,
+        )
+        if not same:
             raise PkmcalError(
                 "the robot's nominal geometry differs from the one the calibration was identified for "
                 f"(calibration: {self.geometry}, robot: {geometry}); only the tool (tcp) may change"
@@ -214,9 +221,11 @@ class Calibration:
         if x.ndim != 2 or x.shape[1] != 3:
             raise PkmcalError(f"targets must have shape (N, 3), got {x.shape}")
         if self.model == "complete":
+            # The Delta-specific fast path (closed form / compiled); the generic
+            # pkmcal.compensation functions are its reference in the tests.
             if method == "approx":
-                return compensate_approximate(delta.DeltaModel(g), x, self.dk)
-            return compensate_exact(delta.DeltaModel(g), x, self.dk)
+                return delta_fast.compensate_approximate(x, g, self.dk)
+            return delta_fast.compensate_exact(x, g, self.dk)
         return delta_simplified.inverse_simplified(x, g, self.dk)
 
 

@@ -13,8 +13,10 @@ Rows are numbered as a spreadsheet shows them: the header is row 1, the first da
 from __future__ import annotations
 
 import csv
+import itertools
 import math
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -127,7 +129,10 @@ def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
     return header, rows[1:]
 
 
-def _columns(path: Path, header: list[str], data: list[list[str]], names: Sequence[str]) -> FloatArray:
+def _columns(
+    path: Path, header: list[str], data: list[list[str]], names: Sequence[str], first_row: int = 2
+) -> FloatArray:
+    """Columns ``names`` of ``data`` as floats; ``first_row`` is the file row of ``data[0]`` (header = 1)."""
     missing = [n for n in names if n not in header]
     if missing:
         raise PkmcalError(
@@ -135,21 +140,101 @@ def _columns(path: Path, header: list[str], data: list[list[str]], names: Sequen
             f"(header: {','.join(header)})"
         )
     idx = [header.index(n) for n in names]
+    width = max(idx) + 1
+    try:
+        # Fast path: NumPy converts the strings in C; any problem falls back to the cell-by-cell scan.
+        if any(len(row) < width for row in data):
+            raise ValueError
+        out = np.array([[row[i] for i in idx] for row in data], dtype=float).reshape(len(data), len(names))
+        if np.all(np.isfinite(out)):
+            return out
+    except ValueError:
+        pass
     out = np.empty((len(data), len(names)))
     for r, row in enumerate(data):
         for c, (name, i) in enumerate(zip(names, idx, strict=True)):
             cell = row[i].strip() if i < len(row) else ""
+            where = f"{path}, row {r + first_row}, column {name}"
             try:
                 value = float(cell)
             except ValueError:
                 raise PkmcalError(
-                    f"{path}, row {r + 2}, column {name}: {cell!r} is not a number"
-                    if cell
-                    else f"{path}, row {r + 2}, column {name}: empty cell"
+                    f"{where}: {cell!r} is not a number" if cell else f"{where}: empty cell"
                 ) from None
             if not math.isfinite(value):
-                raise PkmcalError(f"{path}, row {r + 2}, column {name}: {cell!r} is not a finite number")
+                raise PkmcalError(f"{where}: {cell!r} is not a finite number")
             out[r, c] = value
+    return out
+
+
+def iter_targets(path: str | Path, chunk_rows: int = 100_000) -> Iterator[tuple[int, FloatArray]]:
+    """Targets ``x,y,z`` (mm) read in chunks: yields ``(file row of the chunk's first line, (n, 3))``.
+
+    Memory stays bounded whatever the file's length. Chunks are parsed by NumPy's C reader; a chunk it
+    refuses (text, an empty or quoted cell, NaN) is parsed again cell by cell so that the error names the
+    row and column, as :func:`read_targets` does.
+    """
+    p = Path(path)
+    try:
+        fh = p.open(newline="", encoding="utf-8-sig")
+    except OSError as exc:
+        raise PkmcalError(f"cannot read {p}: {exc.strerror or exc}") from exc
+    with fh:
+        try:
+            header_line = ""
+            row_no = 0
+            for line in fh:
+                row_no += 1
+                if line.strip():
+                    header_line = line
+                    break
+            if not header_line:
+                raise PkmcalError(f"{p} is empty (expected a header line)")
+            header = [h.strip() for h in next(csv.reader([header_line]))]
+            dup = sorted({h for h in header if header.count(h) > 1 and h})
+            if dup:
+                raise PkmcalError(f"{p}: duplicated column(s) {', '.join(dup)}")
+            _columns(p, header, [], POSITION_COLUMNS)
+            idx = [header.index(n) for n in POSITION_COLUMNS]
+            count = 0
+            while True:
+                lines = list(itertools.islice(fh, chunk_rows))
+                if not lines:
+                    break
+                first = row_no + 1
+                row_no += len(lines)
+                values = _parse_chunk(lines, idx, len(header))
+                if values is None:
+                    numbered = [(first + k, ln) for k, ln in enumerate(lines) if ln.strip()]
+                    values = _scan_chunk(p, header, numbered)
+                if values.shape[0]:
+                    yield first, values
+                    count += values.shape[0]
+        except UnicodeDecodeError as exc:
+            raise PkmcalError(f"{p} is not a UTF-8 text file: {exc}") from exc
+        if count == 0:
+            raise PkmcalError(f"{p} has a header but no data rows")
+
+
+def _parse_chunk(lines: list[str], idx: list[int], width: int) -> FloatArray | None:
+    """NumPy's fast reader on plain numeric CSV lines; ``None`` when anything is unusual."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            out = np.loadtxt(lines, delimiter=",", usecols=idx, ndmin=2, dtype=float)
+    except (ValueError, UserWarning):
+        return None
+    if out.shape[0] != sum(1 for ln in lines if ln.strip()) or not np.all(np.isfinite(out)):
+        return None
+    return out
+
+
+def _scan_chunk(p: Path, header: list[str], numbered: list[tuple[int, str]]) -> FloatArray:
+    """Cell-by-cell parse of a chunk, raising with the file row and column of the first bad cell."""
+    rows = list(csv.reader([ln for _, ln in numbered]))
+    out = np.empty((len(rows), 3))
+    for k, ((row_no, _), row) in enumerate(zip(numbered, rows, strict=True)):
+        out[k] = _columns(p, header, [row], POSITION_COLUMNS, first_row=row_no)[0]
     return out
 
 
@@ -327,14 +412,18 @@ def _write_target_measurements(path: Path, m: Measurements) -> None:
     write_with(path, writer)
 
 
+def format_joint_rows(q: FloatArray) -> str:
+    """Joint rows (rad, shape (n, 3)) as CSV text in degrees, shortest round-trip form, one line each."""
+    values = np.degrees(q)
+    return ("%r,%r,%r\n" * values.shape[0]) % tuple(values.ravel().tolist())
+
+
 def write_joints(path: str | Path, q: FloatArray) -> None:
     """Write joints ``q`` (rad, shape (N, 3)) as CSV ``q1,q2,q3`` in degrees, atomically."""
 
     def writer(fh: IO[Any]) -> None:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(JOINT_COLUMNS)
-        for row in np.degrees(q):
-            w.writerow([_fmt(v) for v in row])
+        fh.write(",".join(JOINT_COLUMNS) + "\n")
+        fh.write(format_joint_rows(q))
 
     write_with(Path(path), writer)
 
