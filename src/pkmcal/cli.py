@@ -137,6 +137,21 @@ def _print_planar(summary: dict[str, Any], out: Path) -> None:
 ROBOT_OPT = typer.Option("--robot", help="Robot file (TOML), see docs/formats.md.")
 
 
+def _read_calibration_file(path: Path) -> dict[str, Any]:
+    """The JSON object of a calibration file, or a clear error naming the file."""
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise PkmcalError(f"cannot read calibration file {path}: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise PkmcalError(f"calibration file {path} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise PkmcalError(f"calibration file {path} must hold a JSON object")
+    return data
+
+
 def _command_record() -> dict[str, Any]:
     from pkmcal import __version__
 
@@ -346,18 +361,10 @@ def report_cmd(
     out: Annotated[Path, typer.Option("--out", help="HTML file to write.")],
 ) -> None:
     """Write a self-contained HTML report of a calibration file."""
-    import json
 
     from pkmcal.report import write_report
 
-    try:
-        data = json.loads(calibration.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise PkmcalError(f"cannot read calibration file {calibration}: {exc.strerror or exc}") from exc
-    except json.JSONDecodeError as exc:
-        raise PkmcalError(f"calibration file {calibration} is not valid JSON: {exc}") from exc
-    if not isinstance(data, dict):
-        raise PkmcalError(f"calibration file {calibration} must hold a JSON object")
+    data = _read_calibration_file(calibration)
     try:
         write_report(data, out)
     except PkmcalError as exc:
@@ -444,7 +451,6 @@ def compensate(
     ] = "exact",
 ) -> None:
     """Corrected joints for TCP targets (the robot file's tool: a tool change needs no new calibration)."""
-    import json
 
     from pkmcal.delta_calibration import calibration_from_dict
     from pkmcal.files import atomic_open
@@ -452,14 +458,7 @@ def compensate(
     from pkmcal.robotfile import load_robot
 
     geometry = load_robot(robot)
-    try:
-        data = json.loads(calibration.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise PkmcalError(f"cannot read calibration file {calibration}: {exc.strerror or exc}") from exc
-    except json.JSONDecodeError as exc:
-        raise PkmcalError(f"calibration file {calibration} is not valid JSON: {exc}") from exc
-    if not isinstance(data, dict):
-        raise PkmcalError(f"calibration file {calibration} must hold a JSON object")
+    data = _read_calibration_file(calibration)
     from pkmcal.delta_calibration import COMPENSATION_METHODS
 
     if method not in COMPENSATION_METHODS:

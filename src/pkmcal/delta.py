@@ -29,7 +29,7 @@ from pkmcal import delta_simplified as simplified
 from pkmcal import rodplate
 from pkmcal.delta_simplified import CHAIN_ANGLES, DeltaGeometry
 from pkmcal.errors import PkmcalError
-from pkmcal.params import FloatArray, ParameterLayout
+from pkmcal.params import FloatArray, ParameterLayout, as_points
 from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector, skew
 
 #: Rods in the paper's order: (chain, rod) = (1,1), (1,2), (2,1), (2,2), (3,1), (3,2).
@@ -81,16 +81,6 @@ def _check_dk(dk: ArrayLike | None) -> FloatArray:
     if not np.all(np.isfinite(v)):
         raise PkmcalError("complete errors dk contain non-finite values")
     return v
-
-
-def _batch(values: ArrayLike, what: str) -> FloatArray:
-    arr = np.asarray(values, dtype=float)
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise PkmcalError(f"{what} must have shape (N, 3), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        k = int(np.argmax(~np.all(np.isfinite(arr), axis=1)))
-        raise PkmcalError(f"{what} contain non-finite values (pose {k})")
-    return arr
 
 
 @dataclass(frozen=True)
@@ -279,7 +269,7 @@ def forward_complete(
     PkmcalError
         Out of the workspace, singular, or not converged.
     """
-    qa = _batch(q, "joint values q")
+    qa = as_points(q, "joint values q")
     p = parts(geometry, dk)
     x0 = simplified.forward_simplified(qa, geometry, virtual_rod_errors(geometry, dk))
     A, _ = rod_ends(qa, p)
@@ -316,12 +306,12 @@ def inverse_complete(
     PkmcalError
         Target out of reach, singular pose, or not converged.
     """
-    xa = _batch(x, "TCP targets x")
+    xa = as_points(x, "TCP targets x")
     p = parts(geometry, dk)
     if q_start is None:
         q0 = simplified.inverse_simplified(xa, geometry, virtual_rod_errors(geometry, dk))
     else:
-        q0 = _batch(q_start, "starting joints q_start")
+        q0 = as_points(q_start, "starting joints q_start")
         if q0.shape != xa.shape:
             raise PkmcalError(f"q_start must have shape {xa.shape}, got {q0.shape}")
     R0 = np.broadcast_to(np.eye(3), (xa.shape[0], 3, 3))

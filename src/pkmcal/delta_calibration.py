@@ -230,7 +230,7 @@ class Calibration:
 
 
 def calibration_from_dict(data: dict[str, Any], source: str = "calibration") -> Calibration:
-    """Read back a calibration written by :func:`calibration_info` (the ``identify`` output)."""
+    """Read back a calibration file written by ``pkmcal identify`` (``pkmcal.delta_identify.identify``)."""
     from pkmcal.robotfile import robot_from_dict
 
     try:

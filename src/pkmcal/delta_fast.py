@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike
 from pkmcal import delta
 from pkmcal.delta_simplified import CHAIN_ANGLES, DeltaGeometry
 from pkmcal.errors import PkmcalError
-from pkmcal.params import FloatArray
+from pkmcal.params import FloatArray, as_points
 from pkmcal.rotations import rotation_matrix
 
 Backend = Literal["auto", "numpy", "numba"]
@@ -48,16 +48,6 @@ def _frames() -> tuple[FloatArray, FloatArray]:
 
 _U, _V = _frames()
 _Z = np.array([0.0, 0.0, 1.0])
-
-
-def _targets(x: ArrayLike) -> FloatArray:
-    xa = np.asarray(x, dtype=float)
-    if xa.ndim != 2 or xa.shape[1] != 3:
-        raise PkmcalError(f"TCP targets must have shape (N, 3), got {xa.shape}")
-    if not np.all(np.isfinite(xa)):
-        k = int(np.argmax(~np.all(np.isfinite(xa), axis=1)))
-        raise PkmcalError(f"TCP targets contain non-finite values (target {k})")
-    return xa
 
 
 def inverse_simplified_nominal(x: FloatArray, g: DeltaGeometry) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -154,7 +144,7 @@ def compensate_approximate(
         Corrected joints (rad).
     """
     g = geometry
-    xa = _targets(x)
+    xa = as_points(x, "TCP targets")
     dbp, da, dl, dbeta = _dk_blocks(dk)
     if _use_numba(backend):
         from pkmcal import delta_kernels
@@ -237,7 +227,7 @@ def compensate_exact(
         Target out of reach, singular pose, or not converged in ``max_iter`` iterations.
     """
     g = geometry
-    xa = _targets(x)
+    xa = as_points(x, "TCP targets")
     dbp, da, dl, dbeta = _dk_blocks(dk)
     numba = _use_numba(backend)
     q = compensate_approximate(xa, g, dk, backend=backend)

@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
-from pkmcal.params import FloatArray, ParameterLayout
+from pkmcal.params import FloatArray, ParameterLayout, as_points
 from pkmcal.rotations import left_jacobian, rotation_matrix
 
 #: Angles ``theta_i`` of the chains (rad), eq. (10).
@@ -192,16 +192,6 @@ def _check_dk(dk: ArrayLike | None) -> FloatArray:
     if not np.all(np.isfinite(v)):
         raise PkmcalError("classical errors dk contain non-finite values")
     return v
-
-
-def _batch(values: ArrayLike, what: str) -> FloatArray:
-    arr = np.asarray(values, dtype=float)
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise PkmcalError(f"{what} must have shape (N, 3), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        k = int(np.argmax(~np.all(np.isfinite(arr), axis=1)))
-        raise PkmcalError(f"{what} contain non-finite values (pose {k})")
-    return arr
 
 
 def _deg(q: FloatArray) -> str:
@@ -360,7 +350,7 @@ def forward_simplified(q: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike | No
         Where the spheres do not intersect (out of the workspace), are tangent or their centres are
         degenerate (singular); the message names the pose.
     """
-    qa = _batch(q, "joint values q")
+    qa = as_points(q, "joint values q")
     return _solve_forward(qa, _chains(geometry, dk))[0]
 
 
@@ -400,7 +390,7 @@ def inverse_simplified(x: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike | No
         plate end on that chain's actuator axis (``sqrt(a^2 + b^2) <= 1e-6 L_A' L_B'``, arm angle
         undetermined); the message names the pose, the target and the chain.
     """
-    xa = _batch(x, "TCP positions x")
+    xa = as_points(x, "TCP positions x")
     ch = _chains(geometry, dk)
     z = np.array([0.0, 0.0, 1.0])
     B = (xa - ch.t)[:, None, :] + ch.b
@@ -432,7 +422,7 @@ def _velocity_matrices(
     q: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike | None
 ) -> tuple[FloatArray, FloatArray, FloatArray, _Chains, FloatArray]:
     """``A`` (N, 3, 3), diagonal of ``B`` (N, 3) with ``A dx = B dq``, ``|dE/dq|`` (N, 3), chains, ``q``."""
-    qa = _batch(q, "joint values q")
+    qa = as_points(q, "joint values q")
     ch = _chains(geometry, dk)
     _, A, _, dE = _solve_forward(qa, ch)
     Bd = np.einsum("nij,nij->ni", A, dE)
@@ -542,7 +532,7 @@ def sensitivity_classical(q: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike |
     PkmcalError
         Where ``FPR_S`` fails, and at a parallel singularity (as :func:`jacobian_simplified`).
     """
-    qa = _batch(q, "joint values q")
+    qa = as_points(q, "joint values q")
     ch = _chains(geometry, dk)
     _, nvec, We, dE = _solve_forward(qa, ch)
     _check_parallel(nvec, ch.LB, qa)

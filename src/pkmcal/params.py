@@ -86,3 +86,14 @@ class ParameterLayout:
     def from_display(self, values: ArrayLike) -> FloatArray:
         """Convert display values (mm, deg) to internal values (mm, rad), shape ``(..., size)``."""
         return self.check_vector(values) / self.display_scale()
+
+
+def as_points(values: ArrayLike, what: str) -> FloatArray:
+    """``values`` as a finite float array of shape ``(N, 3)`` (joints or points), or a clear error."""
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise PkmcalError(f"{what} must have shape (N, 3), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        k = int(np.argmax(~np.all(np.isfinite(arr), axis=1)))
+        raise PkmcalError(f"{what} contain non-finite values (pose {k})")
+    return arr
