@@ -530,7 +530,9 @@ def reproduce_delta(
         save_figure(workspace_error_figure(result.targets[h], per, title), out / name)
         figures.append(name)
     hist = {f"h = {h:g} mm": per for h, per in result.errors.items()}
-    save_figure(error_histogram_figure(hist, "Delta, TCP error after compensation"), out / "histograms.png")
+    floors = {f"h = {h:g} mm": float(np.max(f["full"])) for h, f in result.floor.items()}
+    title = "Delta, TCP error after compensation (floor: full-pose nonlinear identification)"
+    save_figure(error_histogram_figure(hist, title, floors), out / "histograms.png")
     figures.append("histograms.png")
     summary["figures"] = figures
     write_json(out / "summary.json", summary)

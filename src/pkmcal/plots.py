@@ -23,6 +23,7 @@ STRATEGY_STYLE: dict[str, dict[str, str]] = {
     "improved": {"color": "tab:green", "label": "improved calibration (paper, first order)"},
     "improved_position_only": {"color": "tab:olive", "label": "improved, positions only"},
     "nonlinear": {"color": "tab:purple", "label": "nonlinear identification + exact compensation"},
+    "nonlinear_position_only": {"color": "tab:brown", "label": "nonlinear + exact, positions only"},
 }
 
 
@@ -109,13 +110,19 @@ def workspace_error_figure(targets: FloatArray, errors: Mapping[str, FloatArray]
     return fig
 
 
-def error_histogram_figure(errors: Mapping[str, Mapping[str, FloatArray]], title: str) -> Figure:
+def error_histogram_figure(
+    errors: Mapping[str, Mapping[str, FloatArray]],
+    title: str,
+    floor: Mapping[str, float] | None = None,
+) -> Figure:
     """Histograms of the TCP error, one panel per tool length, one colour per strategy (log scale in mm).
 
     Parameters
     ----------
     errors : mapping
         ``errors[tool label][strategy]``: TCP position error norm (mm), shape (K,).
+    floor : mapping, optional
+        ``floor[tool label]``: predicted 1-sigma TCP error (mm), drawn with its 3-sigma value as lines.
     """
     tools = list(errors)
     fig, axes = plt.subplots(len(tools), 1, figsize=(7.5, 2.3 * len(tools) + 0.8), constrained_layout=True)
@@ -127,6 +134,10 @@ def error_histogram_figure(errors: Mapping[str, Mapping[str, FloatArray]], title
         for name, err in errors[tool].items():
             style = STRATEGY_STYLE.get(name, {"color": "black", "label": name})
             ax.hist(np.maximum(err, lo), bins=bins, color=style["color"], alpha=0.55, label=style["label"])
+        if floor is not None and floor.get(tool, 0.0) > 0:
+            f = floor[tool]
+            ax.axvline(f, color="0.3", ls="--", lw=1.2, label="noise floor, 1 sigma")
+            ax.axvline(3 * f, color="0.3", ls=":", lw=1.2, label="noise floor, 3 sigma")
         ax.set_xscale("log")
         ax.set_ylabel("targets")
         ax.set_title(f"tool {tool}", fontsize=9)
