@@ -347,3 +347,21 @@ def test_reproduce_delta(tmp_path: Path) -> None:
     assert comp["exact"]["model_error_max_mm"] < 1e-9 < comp["approx"]["model_error_max_mm"]
     for name in s["figures"]:
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_streamed_compensation_equals_the_in_memory_path(simulated: dict[str, Path]) -> None:
+    from pkmcal.delta_calibration import calibration_from_dict
+
+    d = simulated["dir"]
+    calib = d / "calib_stream.json"
+    ok("identify", "--validate", "none", "--robot", simulated["robot"], "--measurements", simulated["meas"],
+       "--out", calib)  # fmt: skip
+    g = DeltaGeometry()
+    x = delta.forward_complete(workspace_joints(g, 300, np.random.default_rng(9)), g).tcp
+    write_targets(d / "t_stream.csv", x)
+    ok("compensate", "--robot", simulated["robot"], "--calibration", calib, "--targets", d / "t_stream.csv",
+       "--out", d / "j_stream.csv")  # fmt: skip
+    cal = calibration_from_dict(json.loads(calib.read_text()))
+    expected = np.degrees(cal.compensate(x, g))
+    got = np.loadtxt(d / "j_stream.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(got, expected)
