@@ -374,6 +374,8 @@ def report_cmd(
 
 def _print_calibration(info: dict[str, Any], out: Path) -> None:
     mode = "positions only" if info["position_only"] else "full pose"
+    if info.get("measured") == "targets":
+        mode = "plate targets"
     console.print(
         f"[bold]{info['model']} model[/bold], {info['method']}, {mode}, {info['n_poses']} poses: "
         f"rank {info['rank']} of {info['n_parameters']}, condition number {info['condition_number']:.3g}, "

@@ -174,12 +174,14 @@ def identify(
     if outliers == "robust":
         # Report what the robust fit leaves far out.
         z = _pose_statistics(fit.problem, fit.final.residuals_after)
-        flagged = _flag(z, outlier_threshold)
+        flagged = _flag(z, outlier_threshold, _rows_per_pose(fit.problem))
         stats = z
     info = _info(spec, m, fit, geometry, sigma_mm, sigma_deg)
+    rpp = _rows_per_pose(fit.problem)
     info["outliers"] = {
         "mode": outliers,
         "threshold": outlier_threshold,
+        "limit_sigma": outlier_threshold * _typical(np.delete(stats, sorted(flagged)), rpp),
         "poses": [
             {
                 "pose": m.labels[k],
@@ -353,10 +355,24 @@ def _pose_statistics(problem: DeltaProblem, residuals: FloatArray) -> FloatArray
     return np.sqrt(sums / np.maximum(counts, 1))
 
 
-def _flag(stat: FloatArray, threshold: float) -> set[int]:
-    """Poses whose statistic exceeds ``threshold`` times the typical (median) one, at least 1."""
-    typical = max(1.0, float(np.median(stat)) / float(np.sqrt(scipy.stats.chi2.median(3) / 3)))
-    return {int(k) for k in np.nonzero(stat > threshold * typical)[0]}
+def _rows_per_pose(problem: DeltaProblem) -> int:
+    """Typical number of measurement rows per pose (3 per point, 3 for an orientation)."""
+    _, _, owner = problem.rows()
+    counts = np.bincount(owner[owner >= 0])
+    return int(np.median(counts[counts > 0]))
+
+
+def _typical(stat: FloatArray, rows_per_pose: int) -> float:
+    """The median pose statistic relative to what pure noise gives for an RMS over ``rows_per_pose``
+    standardised residuals (``sqrt(median(chi2_k) / k)``), at least 1."""
+    k = max(1, rows_per_pose)
+    return max(1.0, float(np.median(stat)) / float(np.sqrt(scipy.stats.chi2.median(k) / k)))
+
+
+def _flag(stat: FloatArray, threshold: float, rows_per_pose: int = 3) -> set[int]:
+    """Poses whose statistic exceeds ``threshold`` times the typical one (:func:`_typical`)."""
+    limit = threshold * _typical(stat, rows_per_pose)
+    return {int(k) for k in np.nonzero(stat > limit)[0]}
 
 
 def _detect_outliers(spec: _Spec, m: Measurements, threshold: float) -> tuple[set[int], FloatArray]:
@@ -372,7 +388,7 @@ def _detect_outliers(spec: _Spec, m: Measurements, threshold: float) -> tuple[se
         fit = _solve(first, m.subset(keep))
         full_problem, _, _ = _problem(spec, m)
         stat = _pose_statistics(full_problem, full_problem.residual(fit.theta_for(full_problem)))
-        candidates = _flag(stat[keep], threshold)
+        candidates = _flag(stat[keep], threshold, _rows_per_pose(full_problem))
         if not candidates or len(flagged) >= limit:
             return flagged, stat
         worst = int(keep[max(candidates, key=lambda c: stat[keep][c])])

@@ -143,12 +143,13 @@ def _pose_residuals(cal: Mapping[str, Any]) -> tuple[list[str], FloatArray, Floa
 
 
 def _threshold_sigma(cal: Mapping[str, Any], after: FloatArray) -> float | None:
-    """The outlier threshold in sigma units: ``threshold`` times the typical pose residual.
-
-    The typical value is the median over the chi median with 3 rows, at least 1, as in
-    :func:`pkmcal.delta_identify._flag`; it is taken here from the residuals after identification.
+    """The outlier limit in sigma units: ``limit_sigma`` of the file, else ``threshold`` times the typical
+    pose residual recomputed from the residuals after identification (3 rows per pose).
     """
-    threshold = (cal.get("outliers") or {}).get("threshold")
+    outl = cal.get("outliers") or {}
+    if "limit_sigma" in outl:
+        return float(outl["limit_sigma"])
+    threshold = outl.get("threshold")
     if threshold is None or after.size == 0:
         return None
     typical = max(1.0, float(np.median(after)) / math.sqrt(float(scipy.stats.chi2.median(3)) / 3))
