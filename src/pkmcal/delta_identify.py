@@ -409,6 +409,8 @@ def _validate(spec: _Spec, m: Measurements, val: Validation, loss: str, whole: _
         folds = [order[f :: int(val.value)] for f in range(int(val.value))]
     else:
         folds = [order[: max(1, round(val.value * n))]]
+    if any(f.size == 0 for f in folds) or any(f.size == n for f in folds):
+        return {"kind": val.kind, "value": val.value, "skipped": f"too few poses ({n}) for this validation"}
     achieved: list[FloatArray] = []
     model_var: list[FloatArray] = []
     for test in folds:
