@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike
 
 from pkmcal import delta_simplified as simplified
 from pkmcal import rodplate
-from pkmcal.delta_simplified import CHAIN_ANGLES, DeltaGeometry
+from pkmcal.delta_simplified import DeltaGeometry, chain_frames
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout, as_points
 from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector, skew
@@ -65,24 +65,6 @@ POSE_UNITS = ("mm", "mm", "mm", "rad", "rad", "rad")
 POSITION_ROWS = (0, 1, 2)
 
 
-def _frames() -> tuple[FloatArray, FloatArray]:
-    th = CHAIN_ANGLES
-    u = np.stack([np.cos(th), np.sin(th), np.zeros(3)], axis=-1)
-    v = np.stack([-np.sin(th), np.cos(th), np.zeros(3)], axis=-1)
-    return u, v
-
-
-def _check_dk(dk: ArrayLike | None) -> FloatArray:
-    if dk is None:
-        return np.zeros(COMPLETE_LAYOUT.size)
-    v = COMPLETE_LAYOUT.check_vector(dk, "complete errors dk")
-    if v.shape != (COMPLETE_LAYOUT.size,):
-        raise PkmcalError(f"complete errors dk must have shape ({COMPLETE_LAYOUT.size},), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise PkmcalError("complete errors dk contain non-finite values")
-    return v
-
-
 @dataclass(frozen=True)
 class DeltaParts:
     """The geometry with errors, unpacked per rod (mm, rad).
@@ -117,8 +99,8 @@ class DeltaParts:
 
 def parts(geometry: DeltaGeometry, dk: ArrayLike | None = None) -> DeltaParts:
     """Unpack the nominal geometry plus errors ``dk`` (shape (51,)) into per-rod quantities."""
-    e = _check_dk(dk)
-    u, v = _frames()
+    e = COMPLETE_LAYOUT.error_vector(dk, "complete errors dk")
+    u, v = chain_frames()
     d = 0.5 * geometry.rod_spacing
     blocks = e[:_BETA0].reshape(N_RODS, _ROD_BLOCK)
     beta = e[_BETA0:].reshape(3, 3)
@@ -194,8 +176,8 @@ def virtual_rod_errors(geometry: DeltaGeometry, dk: ArrayLike | None = None) -> 
     dk_S : ndarray, shape (33,)
         In the order of :data:`pkmcal.delta_simplified.CLASSICAL_LAYOUT`.
     """
-    e = _check_dk(dk)
-    u, v = _frames()
+    e = COMPLETE_LAYOUT.error_vector(dk, "complete errors dk")
+    u, v = chain_frames()
     blocks = e[:_BETA0].reshape(3, 2, _ROD_BLOCK)
     beta = e[_BETA0:].reshape(3, 3)
     lay = simplified.CLASSICAL_LAYOUT

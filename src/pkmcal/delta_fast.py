@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pkmcal import delta
-from pkmcal.delta_simplified import CHAIN_ANGLES, DeltaGeometry
+from pkmcal.delta_simplified import DeltaGeometry, chain_frames
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, as_points
 from pkmcal.rotations import rotation_matrix
@@ -39,14 +39,7 @@ _S = delta.ROD_SIGNS  # s_j of each rod, (6,)
 _DET_MIN = 1e-10
 
 
-def _frames() -> tuple[FloatArray, FloatArray]:
-    th = CHAIN_ANGLES
-    u = np.stack([np.cos(th), np.sin(th), np.zeros(3)], axis=-1)
-    v = np.stack([-np.sin(th), np.cos(th), np.zeros(3)], axis=-1)
-    return u, v
-
-
-_U, _V = _frames()
+_U, _V = chain_frames()
 _Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -83,9 +76,7 @@ def inverse_simplified_nominal(x: FloatArray, g: DeltaGeometry) -> tuple[FloatAr
 
 
 def _dk_blocks(dk: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    e = delta.COMPLETE_LAYOUT.check_vector(dk, "dk")
-    if e.shape != (delta.COMPLETE_LAYOUT.size,):
-        raise PkmcalError(f"dk must have shape (51,), got {e.shape}")
+    e = delta.COMPLETE_LAYOUT.error_vector(dk, "dk")
     blocks = e[:42].reshape(6, 7)
     return blocks[:, 0:3], blocks[:, 3:6], blocks[:, 6], e[42:].reshape(3, 3)
 

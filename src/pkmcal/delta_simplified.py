@@ -57,6 +57,15 @@ from pkmcal.rotations import left_jacobian, rotation_matrix
 #: Angles ``theta_i`` of the chains (rad), eq. (10).
 CHAIN_ANGLES = np.radians([60.0, 180.0, 300.0])
 
+
+def chain_frames() -> tuple[FloatArray, FloatArray]:
+    """Actuator axes ``u_i`` and outward directions ``v_i`` of the three chains, each shape (3, 3)."""
+    th = CHAIN_ANGLES
+    u = np.stack([np.cos(th), np.sin(th), np.zeros(3)], axis=-1)
+    v = np.stack([-np.sin(th), np.cos(th), np.zeros(3)], axis=-1)
+    return u, v
+
+
 _PER_CHAIN = (
     ("P{i}x", "mm"),
     ("P{i}y", "mm"),
@@ -183,17 +192,6 @@ class DeltaGeometry:
         return np.array(self.tcp, dtype=float)
 
 
-def _check_dk(dk: ArrayLike | None) -> FloatArray:
-    if dk is None:
-        return np.zeros(CLASSICAL_LAYOUT.size)
-    v = CLASSICAL_LAYOUT.check_vector(dk, "classical errors dk")
-    if v.shape != (CLASSICAL_LAYOUT.size,):
-        raise PkmcalError(f"classical errors dk must have shape ({CLASSICAL_LAYOUT.size},), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise PkmcalError("classical errors dk contain non-finite values")
-    return v
-
-
 def _deg(q: FloatArray) -> str:
     """Joint values of one pose (rad) as a readable string in degrees."""
     return ", ".join(f"{d:.6g}" for d in np.degrees(q))
@@ -218,10 +216,9 @@ class _Chains:
 def _chains(geometry: DeltaGeometry, dk: ArrayLike | None) -> _Chains:
     if not isinstance(geometry, DeltaGeometry):
         raise PkmcalError(f"geometry must be a DeltaGeometry, got {type(geometry).__name__}")
-    e = _check_dk(dk).reshape(3, N_PER_CHAIN)
+    e = CLASSICAL_LAYOUT.error_vector(dk, "classical errors dk").reshape(3, N_PER_CHAIN)
     g = geometry
-    th = CHAIN_ANGLES
-    v = np.stack([-np.sin(th), np.cos(th), np.zeros(3)], axis=-1)
+    _, v = chain_frames()
     z = np.array([0.0, 0.0, 1.0])
     w = e[:, _AXV, None] * v + e[:, _AXZ, None] * z
     W = rotation_matrix(w)
@@ -569,7 +566,7 @@ class ClassicalDelta:
     def __post_init__(self) -> None:
         if not isinstance(self.geometry, DeltaGeometry):
             raise PkmcalError(f"geometry must be a DeltaGeometry, got {type(self.geometry).__name__}")
-        e = _check_dk(self.errors).copy()
+        e = CLASSICAL_LAYOUT.error_vector(self.errors, "classical errors dk").copy()
         e.setflags(write=False)
         object.__setattr__(self, "errors", e)
 

@@ -70,6 +70,17 @@ class ParameterLayout:
             )
         return arr
 
+    def error_vector(self, dk: ArrayLike | None, what: str) -> FloatArray:
+        """An error vector of exactly this layout, shape ``(size,)``, finite; zeros for ``None``."""
+        if dk is None:
+            return np.zeros(self.size)
+        v = self.check_vector(dk, what)
+        if v.shape != (self.size,):
+            raise PkmcalError(f"{what} must have shape ({self.size},), got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise PkmcalError(f"{what} contain non-finite values")
+        return v
+
     @property
     def display_units(self) -> tuple[str, ...]:
         """Units used at the edges: ``"deg"`` for angles, ``"mm"`` for lengths."""
