@@ -9,7 +9,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from pkmcal import delta
+from pkmcal import delta, delta_simplified
 from pkmcal.compensation import compensation_accuracy, tcp_standard_deviation
 from pkmcal.delta_calibration import (
     Calibration,
@@ -234,3 +234,94 @@ def study_summary(result: DeltaStudyResult) -> dict[str, object]:
             for h, per in result.errors.items()
         },
     }
+
+
+#: Evaluation targets of :func:`calibration_workspace_error` (seeded: the same for every report).
+WORKSPACE_REPORT_POSES = 400
+
+
+@dataclass(frozen=True)
+class WorkspaceError:
+    """TCP error of a calibrated robot over its workspace, before and after compensation.
+
+    Attributes
+    ----------
+    targets : ndarray, shape (K, 3)
+        TCP targets (mm), base frame: the nominal robot's TCP at joints spread over the workspace.
+    before_mm : ndarray, shape (K,)
+        Distance (mm) between each target and the TCP of the identified robot when it is driven with the
+        nominal joints of the target: the error the calibration removes, as the calibration estimates it.
+    after_sd_mm : ndarray, shape (K,)
+        Predicted 1-sigma TCP error (RMS of the position error norm, mm) after compensation, from the
+        covariance of the estimated parameters at the stated noise (:func:`pkmcal.compensation.
+        tcp_standard_deviation`): what the uncertainty of the identification leaves.
+    compensated : bool
+        Whether ``after_sd_mm`` is evaluated at the compensated joints (``False``: at the nominal joints,
+        because the calibration refused to compensate these targets).
+    """
+
+    targets: FloatArray
+    before_mm: FloatArray
+    after_sd_mm: FloatArray
+    compensated: bool
+
+
+def calibration_workspace_error(
+    calibration: Calibration, n_targets: int = WORKSPACE_REPORT_POSES, seed: int = 0
+) -> WorkspaceError:
+    """TCP error over the workspace before and after compensation, from a calibration alone.
+
+    The joints are spread over the workspace as in simulation (:func:`pkmcal.delta_calibration.
+    workspace_joints`, seeded), with the robot's tool.
+
+    Parameters
+    ----------
+    calibration : Calibration
+        An identified robot, e.g. read back with :func:`pkmcal.delta_calibration.calibration_from_dict`;
+        its ``info["covariance"]`` (parameters in display units) gives the prediction after compensation.
+    n_targets : int
+    seed : int
+
+    Returns
+    -------
+    WorkspaceError
+
+    Raises
+    ------
+    PkmcalError
+        If the covariance of the file does not match its parameters.
+    """
+    g = calibration.geometry
+    lay = calibration.layout
+    q = workspace_joints(g, n_targets, np.random.default_rng(seed))
+    dk = calibration.dk
+    if calibration.model == "complete":
+        x = delta.forward_complete(q, g).tcp
+        before = np.linalg.norm(delta.forward_complete(q, g, dk).tcp - x, axis=1)
+    else:
+        x = delta_simplified.forward_simplified(q, g)
+        before = np.linalg.norm(delta_simplified.forward_simplified(q, g, dk) - x, axis=1)
+    cov = calibration.info.get("covariance") or {}
+    names = [str(s) for s in cov.get("parameters", [])]
+    matrix = np.asarray(cov.get("matrix", []), dtype=float).reshape(len(names), len(names))
+    # Parameters of the robot only (a tracker frame, if estimated, moves no TCP in the base frame).
+    keep = [k for k, s in enumerate(names) if s in lay.names]
+    idx = tuple(lay.index(names[k]) for k in keep)
+    scale = lay.display_scale()[list(idx)]
+    C = matrix[np.ix_(keep, keep)] / np.outer(scale, scale)
+    if not np.all(np.isfinite(C)):
+        raise PkmcalError("calibration: the covariance matrix has non-finite values")
+    try:
+        q_c = calibration.compensate(x, g)
+        compensated = True
+    except PkmcalError:
+        q_c, compensated = q, False
+    after: FloatArray
+    if not idx:
+        after = np.zeros(n_targets)
+    elif calibration.model == "complete":
+        after = tcp_standard_deviation(delta.DeltaModel(g), q_c, dk, idx, C)
+    else:
+        S = delta_simplified.sensitivity_classical(q_c, g, dk)[:, :, list(idx)]
+        after = np.sqrt(np.maximum(np.einsum("nij,jk,nik->n", S, C, S), 0.0))
+    return WorkspaceError(targets=x, before_mm=before, after_sd_mm=after, compensated=compensated)

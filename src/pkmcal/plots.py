@@ -11,19 +11,25 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
 from pkmcal.files import write_with
 from pkmcal.params import FloatArray
 
-#: Colours of the strategies, as in the paper's figures (red: none, blue: classical, green: improved).
+#: Colours of the strategies, as in the paper's figures (red: none, blue: classical, green: improved);
+#: ``ls``: line style in the cumulative curves (dashed: positions only).
 STRATEGY_STYLE: dict[str, dict[str, str]] = {
     "none": {"color": "tab:red", "label": "no calibration"},
     "classical": {"color": "tab:blue", "label": "classical calibration (virtual rods)"},
     "improved": {"color": "tab:green", "label": "improved calibration (paper, first order)"},
-    "improved_position_only": {"color": "tab:olive", "label": "improved, positions only"},
+    "improved_position_only": {"color": "tab:olive", "label": "improved, positions only", "ls": "--"},
     "nonlinear": {"color": "tab:purple", "label": "nonlinear identification + exact compensation"},
-    "nonlinear_position_only": {"color": "tab:brown", "label": "nonlinear + exact, positions only"},
+    "nonlinear_position_only": {
+        "color": "tab:brown",
+        "label": "nonlinear + exact, positions only",
+        "ls": "--",
+    },
 }
 
 
@@ -82,8 +88,21 @@ def save_figure(fig: Figure, path: Path, dpi: int = 120) -> None:
         plt.close(fig)
 
 
+def _grid(n: int) -> tuple[int, int]:
+    """Rows and columns of a grid of ``n`` small multiples (at most 3 columns)."""
+    cols = min(n, 3) if n != 4 else 2
+    return -(-n // cols), cols
+
+
+def _rms(err: FloatArray) -> float:
+    return float(np.sqrt(np.mean(err**2)))
+
+
 def workspace_error_figure(targets: FloatArray, errors: Mapping[str, FloatArray], title: str) -> Figure:
-    """TCP error over the workspace: one panel per strategy, targets seen from above, colour = error.
+    """TCP error over the workspace: small multiples, one per strategy, targets seen from above.
+
+    All panels share one logarithmic colour scale (errors range from micrometres to millimetres), so a
+    colour means the same error in every panel; each panel's title gives its maximum and RMS.
 
     Parameters
     ----------
@@ -91,22 +110,42 @@ def workspace_error_figure(targets: FloatArray, errors: Mapping[str, FloatArray]
         TCP targets (mm), base frame.
     errors : mapping of str to ndarray, shape (K,)
         TCP position error norm (mm) per strategy.
+    title : str
     """
     names = list(errors)
-    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4.4), constrained_layout=True)
-    axes = np.atleast_1d(axes)
-    for ax, name in zip(axes, names, strict=True):
-        err = errors[name]
-        sc = ax.scatter(targets[:, 0], targets[:, 1], c=err, s=12, cmap="viridis", vmin=0.0)
+    rows, cols = _grid(len(names))
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(3.9 * cols + 1.4, 3.7 * rows + 0.9), sharex=True, sharey=True, squeeze=False,
+        layout="constrained",
+    )  # fmt: skip
+    every = np.concatenate([np.asarray(errors[s], dtype=float) for s in names])
+    positive = every[every > 0]
+    hi = float(positive.max()) if positive.size else 1.0
+    lo = max(float(positive.min()), hi * 1e-4) if positive.size else 0.1
+    norm = LogNorm(vmin=lo, vmax=max(hi, lo * 10))
+    sc = None
+    for k, ax in enumerate(axes.flat):
+        if k >= len(names):
+            ax.set_visible(False)
+            continue
+        name = names[k]
+        err = np.asarray(errors[name], dtype=float)
+        sc = ax.scatter(
+            targets[:, 0], targets[:, 1], c=np.clip(err, lo, None), s=14, cmap="viridis", norm=norm,
+            linewidths=0,
+        )  # fmt: skip
         ax.set_aspect("equal")
-        ax.set_xlabel("x (mm)")
-        ax.set_ylabel("y (mm)")
+        ax.grid(True, alpha=0.25)
         style = STRATEGY_STYLE.get(name, {"label": name})
-        ax.set_title(
-            f"{style['label']}\nmax {np.max(err):.3g} mm, RMS {np.sqrt(np.mean(err**2)):.3g} mm", fontsize=9
-        )
-        fig.colorbar(sc, ax=ax, label="TCP position error (mm)", shrink=0.8)
-    fig.suptitle(title)
+        ax.set_title(f"{style['label']}\nmax {np.max(err):.3g} mm, RMS {_rms(err):.3g} mm", fontsize=10)
+        if k % cols == 0:
+            ax.set_ylabel("y (mm)")
+        if k // cols == rows - 1 or k + cols >= len(names):
+            ax.set_xlabel("x (mm)")
+            ax.xaxis.set_tick_params(labelbottom=True)
+    if sc is not None:
+        fig.colorbar(sc, ax=axes, label="TCP position error (mm, log scale)", shrink=0.9, aspect=30)
+    fig.suptitle(title, fontsize=12)
     return fig
 
 
@@ -115,34 +154,58 @@ def error_histogram_figure(
     title: str,
     floor: Mapping[str, float] | None = None,
 ) -> Figure:
-    """Histograms of the TCP error, one panel per tool length, one colour per strategy (log scale in mm).
+    """Distribution of the TCP error as cumulative curves, one panel per tool, one curve per strategy.
+
+    A curve gives, for each error (log scale, mm), the fraction of the targets with at most that error; a
+    curve further left is better. The curves do not hide one another as overlapping histograms do, and the
+    legend is below the panels, outside the data.
 
     Parameters
     ----------
     errors : mapping
         ``errors[tool label][strategy]``: TCP position error norm (mm), shape (K,).
+    title : str
     floor : mapping, optional
         ``floor[tool label]``: predicted 1-sigma TCP error (mm), drawn with its 3-sigma value as lines.
     """
     tools = list(errors)
-    fig, axes = plt.subplots(len(tools), 1, figsize=(7.5, 2.3 * len(tools) + 0.8), constrained_layout=True)
-    axes = np.atleast_1d(axes)
-    every = np.concatenate([e for per in errors.values() for e in per.values()])
-    lo = max(float(np.min(every[every > 0])), 1e-6) if np.any(every > 0) else 1e-6
-    bins = np.geomspace(lo, max(float(np.max(every)), lo * 10), 60)
-    for ax, tool in zip(axes, tools, strict=True):
+    rows, cols = _grid(len(tools))
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(5.6 * cols, 3.4 * rows + 1.6), sharex=True, sharey=True, squeeze=False,
+        layout="constrained",
+    )  # fmt: skip
+    every = np.concatenate([np.asarray(e, dtype=float) for per in errors.values() for e in per.values()])
+    positive = every[every > 0]
+    lo = max(float(positive.min()), 1e-6) if positive.size else 1e-6
+    hi = max(float(every.max()), lo * 10)
+    for k, ax in enumerate(axes.flat):
+        if k >= len(tools):
+            ax.set_visible(False)
+            continue
+        tool = tools[k]
         for name, err in errors[tool].items():
             style = STRATEGY_STYLE.get(name, {"color": "black", "label": name})
-            ax.hist(np.maximum(err, lo), bins=bins, color=style["color"], alpha=0.55, label=style["label"])
+            e = np.sort(np.maximum(np.asarray(err, dtype=float), lo))
+            frac = np.arange(1, e.size + 1) / e.size
+            ax.step(
+                np.concatenate([[lo], e]), np.concatenate([[0.0], frac]), where="post", color=style["color"],
+                ls=style.get("ls", "-"), lw=2.0, label=style["label"],
+            )  # fmt: skip
         if floor is not None and floor.get(tool, 0.0) > 0:
             f = floor[tool]
-            ax.axvline(f, color="0.3", ls="--", lw=1.2, label="noise floor, 1 sigma")
-            ax.axvline(3 * f, color="0.3", ls=":", lw=1.2, label="noise floor, 3 sigma")
+            ax.axvline(f, color="0.25", ls="--", lw=1.2, label="noise floor (max over targets), 1 sigma")
+            ax.axvline(3 * f, color="0.25", ls=":", lw=1.4, label="noise floor, 3 sigma")
         ax.set_xscale("log")
-        ax.set_ylabel("targets")
-        ax.set_title(f"tool {tool}", fontsize=9)
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=8)
-    axes[-1].set_xlabel("TCP position error (mm, log scale)")
-    fig.suptitle(title)
+        ax.set_xlim(lo, hi * 1.2)
+        ax.set_ylim(0.0, 1.02)
+        ax.set_title(f"tool {tool}", fontsize=11)
+        ax.grid(True, which="major", alpha=0.3)
+        if k % cols == 0:
+            ax.set_ylabel("fraction of targets with\nerror at most x")
+        if k // cols == rows - 1 or k + cols >= len(tools):
+            ax.set_xlabel("TCP position error x (mm, log scale)")
+            ax.xaxis.set_tick_params(labelbottom=True)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(3, len(labels)), fontsize=9.5)
+    fig.suptitle(title, fontsize=12)
     return fig
