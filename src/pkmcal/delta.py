@@ -29,7 +29,7 @@ from pkmcal import delta_simplified as simplified
 from pkmcal import rodplate
 from pkmcal.delta_simplified import DeltaGeometry, chain_frames
 from pkmcal.errors import PkmcalError
-from pkmcal.params import FloatArray, ParameterLayout, as_points
+from pkmcal.params import FloatArray, ParameterLayout, as_points, pose_error
 from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector, skew
 
 #: Rods in the paper's order: (chain, rod) = (1,1), (1,2), (2,1), (2,2), (3,1), (3,2).
@@ -373,7 +373,12 @@ def sensitivity_complete(q: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike | 
     bad = ~np.isfinite(cond) | (cond > rodplate.SINGULAR_COND)
     if np.any(bad):
         k = int(np.argmax(bad))
-        raise PkmcalError(f"J_X is singular at pose {k} (condition number {cond[k]:.3g})")
+        raise pose_error(
+            f"the complete model is singular at {{pose}} (condition number of the rod equations "
+            f"{cond[k]:.3g} > {rodplate.SINGULAR_COND:.0e})",
+            k,
+            cond.shape[0],
+        )
     return np.linalg.solve(JX, Jk)
 
 

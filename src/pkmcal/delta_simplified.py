@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
-from pkmcal.params import FloatArray, ParameterLayout, as_points
+from pkmcal.params import FloatArray, ParameterLayout, as_points, pose_error
 from pkmcal.rotations import left_jacobian, rotation_matrix
 
 #: Angles ``theta_i`` of the chains (rad), eq. (10).
@@ -125,6 +125,10 @@ class DeltaGeometry:
         Tool vector ``t`` from ``O_p`` to the TCP, plate frame.
     targets : tuple of (str, (x, y, z))
         Named measurement targets (reflectors) on the plate, plate frame (mm); may be empty.
+    name, serial : str
+        The robot's name and serial number, for reports; empty when not given.
+    joint_limits : tuple of 3 (min, max) or None
+        Joint range of each actuator (rad), ``min < max`` within ``[-pi, pi]``; ``None`` when not given.
 
     The defaults are the nominal geometry; at ``q = 0`` the plate centre is
     ``sqrt(L_B^2 - (R + L_A - r)^2) = 893.31`` mm below the base.
@@ -132,8 +136,9 @@ class DeltaGeometry:
     Raises
     ------
     PkmcalError
-        Naming the field, for a length that is not a positive finite number or a ``tcp`` that is not
-        three finite numbers.
+        Naming the field, for a length that is not a positive finite number, a ``tcp`` that is not
+        three finite numbers, a name or serial that is not a string, or joint limits that are not three
+        finite ``(min, max)`` pairs with ``min < max`` within ``[-pi, pi]``.
     """
 
     base_radius: float = 200.0
@@ -143,10 +148,13 @@ class DeltaGeometry:
     rod_spacing: float = 100.0
     tcp: tuple[float, float, float] = (0.0, 0.0, -100.0)
     targets: tuple[tuple[str, tuple[float, float, float]], ...] = ()
+    name: str = ""
+    serial: str = ""
+    joint_limits: tuple[tuple[float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            if f.name in ("tcp", "targets"):
+            if f.name not in LENGTH_FIELDS:
                 continue
             value = getattr(self, f.name)
             try:
@@ -177,6 +185,11 @@ class DeltaGeometry:
         if dup:
             raise PkmcalError(f"DeltaGeometry.targets: duplicated target name(s) {', '.join(dup)}")
         object.__setattr__(self, "targets", tuple(clean))
+        for key in ("name", "serial"):
+            if not isinstance(getattr(self, key), str):
+                raise PkmcalError(f"DeltaGeometry.{key} must be a string, got {getattr(self, key)!r}")
+        if self.joint_limits is not None:
+            object.__setattr__(self, "joint_limits", _check_limits(self.joint_limits))
 
     def target(self, name: str) -> FloatArray:
         """Position of the named plate target, plate frame (mm), shape (3,)."""
@@ -190,6 +203,35 @@ class DeltaGeometry:
     def tool(self) -> FloatArray:
         """Tool vector ``t``, shape (3,) (mm): the TCP is ``x = O_p + t``."""
         return np.array(self.tcp, dtype=float)
+
+
+#: The fields of :class:`DeltaGeometry` that are lengths (mm), in robot-file order.
+LENGTH_FIELDS = ("base_radius", "arm_length", "rod_length", "platform_radius", "rod_spacing")
+
+
+def _check_limits(limits: object) -> tuple[tuple[float, float], ...]:
+    """``limits`` as three ``(min, max)`` float pairs (rad), or a PkmcalError saying what is wrong."""
+    try:
+        arr = np.asarray(limits, dtype=float)
+    except (TypeError, ValueError):
+        arr = np.empty(0)
+    if arr.shape != (3, 2) or not np.all(np.isfinite(arr)):
+        raise PkmcalError(
+            f"DeltaGeometry.joint_limits must be three finite (min, max) pairs in rad, got {limits!r}"
+        )
+    for i in range(3):
+        lo, hi = arr[i]
+        if not lo < hi:
+            raise PkmcalError(
+                f"joint {i + 1}: the lower limit {np.degrees(lo):.6g} deg must be below the upper limit "
+                f"{np.degrees(hi):.6g} deg"
+            )
+        if lo < -np.pi or hi > np.pi:
+            raise PkmcalError(
+                f"joint {i + 1}: limits {np.degrees(lo):.6g} to {np.degrees(hi):.6g} deg must lie within "
+                "-180 to 180 deg"
+            )
+    return tuple((float(lo), float(hi)) for lo, hi in arr)
 
 
 def _deg(q: FloatArray) -> str:
@@ -276,9 +318,11 @@ def _trilaterate(c: FloatArray, rho: FloatArray, q: FloatArray) -> FloatArray:
     bad = (d <= _DEGENERATE_TOL * rho[0]) | (j <= _DEGENERATE_TOL * n13) | (n13 <= _DEGENERATE_TOL * rho[0])
     if np.any(bad):
         k = int(np.argmax(bad))
-        raise PkmcalError(
-            f"FPR_S is singular at pose {k} of {n}, q = {_deg(q[k])} deg: "
-            "the three sphere centres are coincident or collinear"
+        raise pose_error(
+            f"the joints of {{pose}} (q = {_deg(q[k])} deg) are a singular pose of the robot: the arm ends "
+            "(less the plate offsets) are coincident or collinear, so the plate position is undetermined",
+            k,
+            n,
         )
     ey = ey_raw / j[:, None]
     ez = np.cross(ex, ey)
@@ -289,11 +333,15 @@ def _trilaterate(c: FloatArray, rho: FloatArray, q: FloatArray) -> FloatArray:
     if np.any(Z2 <= tol2):
         k = int(np.argmax(Z2 <= tol2))
         what = (
-            "out of the workspace: the three spheres do not intersect"
+            "no plate position closes the three rods (out of the workspace: the spheres of the rods do not "
+            "intersect)"
             if Z2[k] < -tol2
-            else "singular: the spheres are tangent (plate in the plane of the sphere centres)"
+            else "the pose is singular: the rods are tangent to one another's spheres (plate in the plane of "
+            "the arm ends)"
         )
-        raise PkmcalError(f"FPR_S at pose {k} of {n}, q = {_deg(q[k])} deg, is {what}")
+        raise pose_error(
+            f"the joints of {{pose}} (q = {_deg(q[k])} deg) have no forward solution: {what}", k, n
+        )
     Z = np.sqrt(Z2)
     sign = np.where(ez[:, 2] > 0, -1.0, 1.0)
     x: FloatArray = c[:, 0] + X[:, None] * ex + Y[:, None] * ey + (sign * Z)[:, None] * ez
@@ -314,9 +362,11 @@ def _check_parallel(A: FloatArray, rho: FloatArray, q: FloatArray) -> None:
     if np.any(bad):
         k = int(np.argmax(bad))
         cond = s[k, 0] / s[k, -1] if s[k, -1] > 0 else np.inf
-        raise PkmcalError(
-            f"parallel singularity at pose {k} of {q.shape[0]}, q = {_deg(q[k])} deg: "
-            f"condition number of the rod matrix {cond:.3g} > {_COND_MAX:.0e}"
+        raise pose_error(
+            f"parallel singularity at {{pose}} (q = {_deg(q[k])} deg): the rods cannot hold the plate "
+            f"(condition number of the rod directions {cond:.3g} > {_COND_MAX:.0e})",
+            k,
+            q.shape[0],
         )
 
 
@@ -399,16 +449,22 @@ def inverse_simplified(x: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike | No
     axial = M <= _DEGENERATE_TOL * ch.LA * ch.LB
     if np.any(axial):
         k, i = (int(m) for m in np.argwhere(axial)[0])
-        raise PkmcalError(
-            f"target x = {xa[k].round(6).tolist()} mm (pose {k} of {xa.shape[0]}) puts the rod end of chain "
-            f"{i + 1} on its actuator axis: the arm angle is undetermined"
+        raise pose_error(
+            f"{{pose}} (x = {xa[k].round(6).tolist()} mm) puts the rod end of chain {i + 1} on its actuator "
+            "axis: the arm angle is undetermined",
+            k,
+            xa.shape[0],
+            "target",
         )
     bad = np.abs(c) > M
     if np.any(bad):
         k, i = (int(m) for m in np.argwhere(bad)[0])
-        raise PkmcalError(
-            f"target x = {xa[k].round(6).tolist()} mm (pose {k} of {xa.shape[0]}) is out of reach of chain "
-            f"{i + 1}: |c| = {abs(c[k, i]):.6g} exceeds sqrt(a^2 + b^2) = {M[k, i]:.6g}"
+        raise pose_error(
+            f"{{pose}} (x = {xa[k].round(6).tolist()} mm) is out of reach of chain {i + 1}: its rod cannot "
+            f"join the arm at any joint angle (reach ratio {abs(c[k, i]) / M[k, i]:.6g} > 1)",
+            k,
+            xa.shape[0],
+            "target",
         )
     phi = np.arctan2(b, a) + np.arccos(c / M)
     q: FloatArray = np.mod(phi - ch.q0 + np.pi, 2.0 * np.pi) - np.pi
@@ -490,9 +546,11 @@ def inverse_jacobian_simplified(
     bad = np.abs(Bd) <= _SERIAL_TOL * ch.LB * dEn
     if np.any(bad):
         k, i = (int(m) for m in np.argwhere(bad)[0])
-        raise PkmcalError(
-            f"serial singularity at pose {k} of {qa.shape[0]}, q = {_deg(qa[k])} deg: "
-            f"rod {i + 1} is orthogonal to the motion of its arm end"
+        raise pose_error(
+            f"serial singularity at {{pose}} (q = {_deg(qa[k])} deg): rod {i + 1} is orthogonal to the "
+            "motion of its arm end",
+            k,
+            qa.shape[0],
         )
     return A / Bd[:, :, None]
 

@@ -9,6 +9,7 @@ converts radians to degrees for files, the command line and plots.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -106,5 +107,48 @@ def as_points(values: ArrayLike, what: str) -> FloatArray:
         raise PkmcalError(f"{what} must have shape (N, 3), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         k = int(np.argmax(~np.all(np.isfinite(arr), axis=1)))
-        raise PkmcalError(f"{what} contain non-finite values (pose {k})")
+        raise pose_error(f"{what} contain non-finite values ({{pose}})", k, arr.shape[0])
     return arr
+
+
+def pose_error(template: str, index: int, count: int, noun: str = "pose") -> PkmcalError:
+    """A :class:`PkmcalError` about one pose (or target) of a batch, numbered from 1.
+
+    The kinematics see arrays, not files: they number a pose by its place in the batch, from 1 as the
+    files do. ``{pose}`` in ``template`` becomes ``"pose 3"`` (``index`` 2; ``"the pose"`` for a batch of
+    one), which is the pose's label when the batch is a whole measurement file without a ``pose`` column. The
+    error keeps ``template``, ``index`` and ``noun`` so that a caller that knows the poses' labels (the
+    file's rows or ``pose`` column, :attr:`pkmcal.measurements.Measurements.labels`) can say it in the
+    file's terms with :func:`relabel_pose`.
+
+    Parameters
+    ----------
+    template : str
+        Message with one ``{pose}`` field.
+    index : int
+        0-based place of the pose in the batch.
+    count : int
+        Size of the batch.
+    noun : str
+        ``"pose"`` (joints given) or ``"target"`` (TCP positions given).
+    """
+    where = f"the {noun}" if count == 1 else f"{noun} {index + 1}"
+    exc = PkmcalError(template.replace("{pose}", where))
+    exc.pose_template = template  # type: ignore[attr-defined]
+    exc.pose_index = index  # type: ignore[attr-defined]
+    exc.pose_noun = noun  # type: ignore[attr-defined]
+    return exc
+
+
+def relabel_pose(exc: PkmcalError, labels: Sequence[str]) -> PkmcalError:
+    """``exc`` with its pose named by ``labels`` (``"pose 17"``), when it came from :func:`pose_error`.
+
+    ``labels[k]`` names the pose at place ``k`` of the batch that raised. Any other error, or one already
+    relabelled, comes back unchanged.
+    """
+    template = getattr(exc, "pose_template", None)
+    index = getattr(exc, "pose_index", None)
+    if not isinstance(template, str) or not isinstance(index, int) or not 0 <= index < len(labels):
+        return exc
+    noun = getattr(exc, "pose_noun", "pose")
+    return PkmcalError(template.replace("{pose}", f"{noun} {labels[index]}"))

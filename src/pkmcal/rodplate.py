@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pkmcal.errors import PkmcalError
-from pkmcal.params import FloatArray
+from pkmcal.params import FloatArray, pose_error
 from pkmcal.rotations import rotation_matrix
 
 #: Newton on the rod equations stops when every rod length is met to this (mm).
@@ -78,26 +78,36 @@ class PlatePose:
     iterations: np.ndarray
 
 
-def _check_singular(J: FloatArray, index: np.ndarray, what: str) -> None:
-    """Raise where the Newton matrices ``J`` (shape (n, 6, 6)) are singular (condition number test)."""
+def _check_singular(J: FloatArray, index: np.ndarray, what: str, count: int, noun: str = "pose") -> None:
+    """Raise where the Newton matrices ``J`` (shape (n, 6, 6)) are singular (condition number test).
+
+    ``index`` places each matrix in the batch of ``count`` poses (or targets, ``noun``) the caller gave.
+    """
     if J.shape[0] == 0:
         return
     cond = np.linalg.cond(J)
     bad = ~np.isfinite(cond) | (cond > SINGULAR_COND)
     if np.any(bad):
         k = int(np.argmax(bad))
-        raise PkmcalError(f"{what}: singular pose at pose {int(index[k])} (condition number {cond[k]:.3g})")
+        raise pose_error(
+            f"{what}: {{pose}} is singular (condition number of the rod equations {cond[k]:.3g})",
+            int(index[k]),
+            count,
+            noun,
+        )
 
 
-def _newton_step(J: FloatArray, f: FloatArray, index: np.ndarray, what: str) -> FloatArray:
-    """Solve ``J step = -f`` for a batch; a singular matrix is reported with its pose index."""
+def _newton_step(
+    J: FloatArray, f: FloatArray, index: np.ndarray, what: str, count: int, noun: str = "pose"
+) -> FloatArray:
+    """Solve ``J step = -f`` for a batch; a singular matrix is reported with its pose (1-based)."""
     try:
         step = np.linalg.solve(J, -f[..., None])[..., 0]
     except np.linalg.LinAlgError:
-        _check_singular(J, index, what)
+        _check_singular(J, index, what, count, noun)
         raise PkmcalError(f"{what}: singular Newton matrix") from None
     if not np.all(np.isfinite(step)):
-        _check_singular(J, index, what)
+        _check_singular(J, index, what, count, noun)
         raise PkmcalError(f"{what}: Newton step is not finite")
     return step
 
@@ -152,23 +162,25 @@ def solve_forward(
         J = pose_jacobian(Aa, B, C[active])
         if np.any(done):
             # Singularity is judged once, at the solution (the condition number costs an SVD).
-            _check_singular(J[done], active[done], "forward complete model")
+            _check_singular(J[done], active[done], "forward complete model", n)
         active, B, Aa, J = active[~done], B[~done], Aa[~done], J[~done]
         if active.size == 0:
             return PlatePose(C=C, R=R, iterations=iters)
         if np.all(iters[active] >= max_iter):
             break
         f = 0.5 * (np.sum((B - Aa) ** 2, axis=-1) - lengths**2)
-        step = _newton_step(J, f, active, "forward complete model")
+        step = _newton_step(J, f, active, "forward complete model", n)
         C[active] += step[:, :3]
         R[active] = rotation_matrix(step[:, 3:]) @ R[active]
         iters[active] += 1
     B = plate_points(C[active], R[active], b, t)
     worst = np.max(np.abs(_length_residual(A[active], B, lengths)), axis=1)
     k = int(np.argmax(worst))
-    raise PkmcalError(
-        f"forward complete model did not converge at pose {int(active[k])} after {max_iter} Newton "
-        f"iterations (rod length residual {worst[k]:.3g} mm > {tol:g} mm)"
+    raise pose_error(
+        f"forward complete model did not converge at {{pose}} after {max_iter} Newton iterations (rod "
+        f"length residual {worst[k]:.3g} mm > {tol:g} mm)",
+        int(active[k]),
+        n,
     )
 
 
@@ -233,7 +245,7 @@ def solve_inverse(
         Ja = np.cross(B - C[active][:, None, :], e)
         J = np.concatenate([Jq, Ja], axis=-1)
         if np.any(done):
-            _check_singular(J[done], active[done], "inverse complete model")
+            _check_singular(J[done], active[done], "inverse complete model", n, "target")
         keep = ~done
         active, e, J = active[keep], e[keep], J[keep]
         if active.size == 0:
@@ -241,7 +253,7 @@ def solve_inverse(
         if np.all(iters[active] >= max_iter):
             break
         f = 0.5 * (np.sum(e**2, axis=-1) - lengths**2)
-        step = _newton_step(J, f, active, "inverse complete model")
+        step = _newton_step(J, f, active, "inverse complete model", n, "target")
         q[active] += step[:, :n_q]
         R[active] = rotation_matrix(step[:, n_q:]) @ R[active]
         iters[active] += 1
@@ -249,7 +261,10 @@ def solve_inverse(
     B = plate_points(C[active], R[active], b, t)
     worst = np.max(np.abs(_length_residual(A, B, lengths)), axis=1)
     k = int(np.argmax(worst))
-    raise PkmcalError(
-        f"inverse complete model did not converge at target {int(active[k])} after {max_iter} Newton "
-        f"iterations (rod length residual {worst[k]:.3g} mm > {tol:g} mm): the target may be out of reach"
+    raise pose_error(
+        f"inverse complete model did not converge at {{pose}} after {max_iter} Newton iterations (rod "
+        f"length residual {worst[k]:.3g} mm > {tol:g} mm): the target may be out of reach",
+        int(active[k]),
+        n,
+        "target",
     )
