@@ -3,7 +3,17 @@
 import numpy as np
 import pytest
 
-from pkmcal import ParameterLayout, PkmcalError, analyse_identifiability, global_sensitivity, identify_linear
+from pkmcal import (
+    ParameterLayout,
+    PkmcalError,
+    analyse_identifiability,
+    delta,
+    global_sensitivity,
+    identify_linear,
+)
+from pkmcal.delta_calibration import random_errors, workspace_joints
+from pkmcal.delta_simplified import DeltaGeometry
+from pkmcal.identification import LINEAR_RANK_TOL
 from pkmcal.planar import (
     COMPLETE_LAYOUT,
     PAPER_BASE_PRIORITY,
@@ -119,3 +129,28 @@ def test_bad_shapes_and_values_are_errors() -> None:
         analyse_identifiability(np.eye(3, 2), lay, np.array([1.0, 0.0, 1.0]))
     with pytest.raises(PkmcalError, match="unknown parameter 'c'"):
         lay.index("c")
+
+
+def test_delta_rank_away_from_the_nominal_does_not_depend_on_the_units() -> None:
+    """The rank test is relative to each column's norm, so neither units nor weights decide the rank.
+
+    Away from the nominal geometry the 9 first-order dependent directions of the Delta (full pose) become
+    independent by a hair, growing with the errors: with 0.03 mm / 0.003 deg errors the relative residuals
+    after projection stay below the first-order tolerance (1e-6), rank 42 (with 0.3 mm / 0.03 deg some
+    cross it: 44). On raw weighted columns (norms of 5e2 to 4e5) the same hair is an absolute residual
+    above the tolerance: rank 48 (measured). Rescaling the columns (some
+    parameters in micrometres or microradians, others in km or krad) changes nothing.
+    """
+    g = DeltaGeometry()
+    rng = np.random.default_rng(21)
+    dk = random_errors(delta.COMPLETE_LAYOUT, 0.03, 0.003, rng)
+    S_d = delta.sensitivity_complete(workspace_joints(g, 50, rng), g, dk)
+    sig = np.tile([0.01] * 3 + [np.radians(0.002)] * 3, 50)
+    SG = global_sensitivity(S_d)
+    ref = analyse_identifiability(SG, delta.COMPLETE_LAYOUT, sig, tol=LINEAR_RANK_TOL)
+    assert ref.rank == 42
+    for scale in (1e-6, 1e6):
+        units = scale ** rng.integers(0, 2, delta.COMPLETE_LAYOUT.size)
+        got = analyse_identifiability(SG * units, delta.COMPLETE_LAYOUT, sig, tol=LINEAR_RANK_TOL)
+        # (The base itself may differ: within each dependent set the choice is a tie broken by round-off.)
+        assert got.rank == 42, scale
