@@ -3,8 +3,10 @@
 Measurements: ``q1,q2,q3,x,y,z`` and optionally ``rx,ry,rz``. Joints in degrees; TCP position in mm, base
 frame; plate orientation as a rotation vector (axis times angle) in degrees, base frame. Or, with targets
 on the plate, ``pose,target,q1,q2,q3,x,y,z``: one row per pose and target, the target's measured position.
-Extra columns are ignored; a missing column, an empty, NaN or non-numeric cell is an error naming the
-file, row and column.
+Extra columns are ignored; a missing column, an empty, NaN, non-numeric or implausible cell (a coordinate
+beyond :data:`MAX_ABS_MM`, an angle beyond :data:`MAX_ABS_DEG`) is an error naming the file, row and
+column. Files are comma-separated, UTF-8 (a byte order mark is accepted), with any line ending; a file
+separated by semicolons or tabs is refused with a hint.
 Targets: ``x,y,z`` (mm, base frame). Joints out: ``q1,q2,q3`` (degrees).
 
 Rows are numbered as a spreadsheet shows them: the header is row 1, the first data row is row 2.
@@ -13,8 +15,10 @@ Rows are numbered as a spreadsheet shows them: the header is row 1, the first da
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import math
+import re
 import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -30,6 +34,28 @@ from pkmcal.params import FloatArray
 JOINT_COLUMNS = ("q1", "q2", "q3")
 POSITION_COLUMNS = ("x", "y", "z")
 ORIENTATION_COLUMNS = ("rx", "ry", "rz")
+
+#: Largest magnitude accepted for a coordinate (mm): 1 km, beyond any robot or tracker.
+MAX_ABS_MM = 1e6
+#: Largest magnitude accepted for an angle (deg): a joint or a rotation-vector component.
+MAX_ABS_DEG = 360.0
+_ANGLE_COLUMNS = frozenset(JOINT_COLUMNS + ORIENTATION_COLUMNS)
+
+
+def _bound(name: str) -> tuple[float, str]:
+    """Largest magnitude accepted in column ``name`` and its unit."""
+    return (MAX_ABS_DEG, "deg") if name in _ANGLE_COLUMNS else (MAX_ABS_MM, "mm")
+
+
+def _separator_hint(path: Path, header: list[str]) -> None:
+    """Refuse a header that is one cell holding ';' or tabs: the file is not comma-separated."""
+    if len(header) == 1:
+        for sep, name in ((";", "';'"), ("\t", "tabs")):
+            if sep in header[0]:
+                raise PkmcalError(
+                    f"{path}: the file seems to use {name} as separator (header {header[0]!r}); pkmcal reads "
+                    "comma-separated files with a point as decimal mark"
+                )
 
 
 @dataclass(frozen=True)
@@ -111,28 +137,81 @@ class Measurements:
         )
 
 
-def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
+@dataclass(frozen=True)
+class _Table:
+    """A CSV file's header, its non-blank data rows and the file row (line, header = 1) of each."""
+
+    header: list[str]
+    data: list[list[str]]
+    rows: list[int]
+
+
+def _decode(path: Path) -> str:
+    """The text of ``path`` (UTF-8, an optional byte order mark), or an error naming the row."""
     try:
-        with path.open(newline="", encoding="utf-8-sig") as fh:
-            rows = list(csv.reader(fh))
+        raw = path.read_bytes()
     except OSError as exc:
         raise PkmcalError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    try:
+        return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise PkmcalError(f"{path} is not a UTF-8 text file: {exc}") from exc
-    rows = [r for r in rows if any(c.strip() for c in r)]
+        row = raw[: exc.start].count(b"\n") + 1
+        raise PkmcalError(
+            f"{path}, row {row}: byte {raw[exc.start]:#04x} is not UTF-8 text; save the file as UTF-8 CSV"
+        ) from None
+
+
+def _read_table(path: Path) -> _Table:
+    text = _decode(path)
+    reader = csv.reader(io.StringIO(text, newline=""))
+    rows: list[list[str]] = []
+    numbers: list[int] = []
+    try:
+        for row in reader:
+            if any(c.strip() for c in row):
+                rows.append(row)
+                numbers.append(reader.line_num)
+    except csv.Error as exc:
+        raise PkmcalError(f"{path}, row {reader.line_num + 1}: not readable as CSV ({exc})") from None
     if not rows:
         raise PkmcalError(f"{path} is empty (expected a header line)")
     header = [h.strip() for h in rows[0]]
+    _check_header(path, header)
+    table = _Table(header, rows[1:], numbers[1:])
+    for row, number in zip(table.data, table.rows, strict=True):
+        _check_width(path, header, row, number)
+    return table
+
+
+def _check_header(path: Path, header: list[str]) -> None:
+    _separator_hint(path, header)
     dup = sorted({h for h in header if header.count(h) > 1 and h})
     if dup:
         raise PkmcalError(f"{path}: duplicated column(s) {', '.join(dup)}")
-    return header, rows[1:]
+
+
+def _check_width(path: Path, header: list[str], row: list[str], number: int) -> None:
+    """Refuse a row with values beyond the header's columns (a shifted or merged row)."""
+    if len(row) > len(header) and any(c.strip() for c in row[len(header) :]):
+        raise PkmcalError(
+            f"{path}, row {number}: {len(row)} cells but the header has {len(header)} columns "
+            f"({','.join(header)}); is a separator missing or doubled?"
+        )
 
 
 def _columns(
-    path: Path, header: list[str], data: list[list[str]], names: Sequence[str], first_row: int = 2
+    path: Path,
+    header: list[str],
+    data: list[list[str]],
+    names: Sequence[str],
+    first_row: int = 2,
+    rows: Sequence[int] | None = None,
 ) -> FloatArray:
-    """Columns ``names`` of ``data`` as floats; ``first_row`` is the file row of ``data[0]`` (header = 1)."""
+    """Columns ``names`` of ``data`` as floats.
+
+    ``rows`` are the file rows of ``data`` (header = 1); without it they follow from ``first_row``, the
+    file row of ``data[0]``.
+    """
     missing = [n for n in names if n not in header]
     if missing:
         raise PkmcalError(
@@ -141,12 +220,13 @@ def _columns(
         )
     idx = [header.index(n) for n in names]
     width = max(idx) + 1
+    bounds = np.array([_bound(n)[0] for n in names])
     try:
         # Fast path: NumPy converts the strings in C; any problem falls back to the cell-by-cell scan.
         if any(len(row) < width for row in data):
             raise ValueError
         out = np.array([[row[i] for i in idx] for row in data], dtype=float).reshape(len(data), len(names))
-        if np.all(np.isfinite(out)):
+        if np.all(np.abs(out) <= bounds):  # false for NaN and inf too
             return out
     except ValueError:
         pass
@@ -154,15 +234,25 @@ def _columns(
     for r, row in enumerate(data):
         for c, (name, i) in enumerate(zip(names, idx, strict=True)):
             cell = row[i].strip() if i < len(row) else ""
-            where = f"{path}, row {r + first_row}, column {name}"
+            where = f"{path}, row {r + first_row if rows is None else rows[r]}, column {name}"
             try:
                 value = float(cell)
             except ValueError:
+                hint = ""
+                if ";" in cell or "\t" in cell:
+                    hint = (
+                        " (the row seems to use ';' or tabs as separator; pkmcal reads comma-separated files)"
+                    )
                 raise PkmcalError(
-                    f"{where}: {cell!r} is not a number" if cell else f"{where}: empty cell"
+                    f"{where}: {cell!r} is not a number{hint}" if cell else f"{where}: empty cell"
                 ) from None
             if not math.isfinite(value):
                 raise PkmcalError(f"{where}: {cell!r} is not a finite number")
+            bound, unit = _bound(name)
+            if abs(value) > bound:
+                raise PkmcalError(
+                    f"{where}: {cell!r} is not a plausible value (|{name}| must be at most {bound:g} {unit})"
+                )
             out[r, c] = value
     return out
 
@@ -171,69 +261,91 @@ def iter_targets(path: str | Path, chunk_rows: int = 100_000) -> Iterator[tuple[
     """Targets ``x,y,z`` (mm) read in chunks: yields ``(file row of the chunk's first line, (n, 3))``.
 
     Memory stays bounded whatever the file's length. Chunks are parsed by NumPy's C reader; a chunk it
-    refuses (text, an empty or quoted cell, NaN) is parsed again cell by cell so that the error names the
-    row and column, as :func:`read_targets` does.
+    refuses (text, an empty or quoted cell, NaN, a row wider than the header, a byte that is not UTF-8)
+    is parsed again cell by cell so that the error names the row and column, as :func:`read_targets`
+    does.
     """
     p = Path(path)
     try:
-        fh = p.open(newline="", encoding="utf-8-sig")
+        # Undecodable bytes become lone surrogates, found per line below so that the error names the row.
+        fh = p.open(newline="", encoding="utf-8-sig", errors="surrogateescape")
     except OSError as exc:
         raise PkmcalError(f"cannot read {p}: {exc.strerror or exc}") from exc
     with fh:
+        header_line = ""
+        row_no = 0
+        for line in fh:
+            row_no += 1
+            if line.strip():
+                header_line = line
+                break
+        if not header_line:
+            raise PkmcalError(f"{p} is empty (expected a header line)")
+        _check_bytes(p, [(row_no, header_line)])
         try:
-            header_line = ""
-            row_no = 0
-            for line in fh:
-                row_no += 1
-                if line.strip():
-                    header_line = line
-                    break
-            if not header_line:
-                raise PkmcalError(f"{p} is empty (expected a header line)")
             header = [h.strip() for h in next(csv.reader([header_line]))]
-            dup = sorted({h for h in header if header.count(h) > 1 and h})
-            if dup:
-                raise PkmcalError(f"{p}: duplicated column(s) {', '.join(dup)}")
-            _columns(p, header, [], POSITION_COLUMNS)
-            idx = [header.index(n) for n in POSITION_COLUMNS]
-            count = 0
-            while True:
-                lines = list(itertools.islice(fh, chunk_rows))
-                if not lines:
-                    break
-                first = row_no + 1
-                row_no += len(lines)
-                values = _parse_chunk(lines, idx, len(header))
-                if values is None:
-                    numbered = [(first + k, ln) for k, ln in enumerate(lines) if ln.strip()]
-                    values = _scan_chunk(p, header, numbered)
-                if values.shape[0]:
-                    yield first, values
-                    count += values.shape[0]
-        except UnicodeDecodeError as exc:
-            raise PkmcalError(f"{p} is not a UTF-8 text file: {exc}") from exc
+        except csv.Error as exc:
+            raise PkmcalError(f"{p}, row {row_no}: not readable as CSV ({exc})") from None
+        _check_header(p, header)
+        _columns(p, header, [], POSITION_COLUMNS)
+        idx = [header.index(n) for n in POSITION_COLUMNS]
+        count = 0
+        while True:
+            lines = list(itertools.islice(fh, chunk_rows))
+            if not lines:
+                break
+            first = row_no + 1
+            row_no += len(lines)
+            values = _parse_chunk(lines, idx, len(header))
+            if values is None:
+                numbered = [(first + k, ln) for k, ln in enumerate(lines) if ln.strip()]
+                values = _scan_chunk(p, header, numbered)
+            if values.shape[0]:
+                yield first, values
+                count += values.shape[0]
         if count == 0:
             raise PkmcalError(f"{p} has a header but no data rows")
 
 
+_NOT_UTF8 = re.compile("[\udc80-\udcff]")
+
+
+def _check_bytes(p: Path, numbered: list[tuple[int, str]]) -> None:
+    """Refuse lines holding bytes that were not UTF-8 (read with ``errors="surrogateescape"``)."""
+    for row_no, line in numbered:
+        bad = _NOT_UTF8.search(line)
+        if bad:
+            raise PkmcalError(
+                f"{p}, row {row_no}: byte {ord(bad.group()) - 0xDC00:#04x} is not UTF-8 text; save the file "
+                "as UTF-8 CSV"
+            )
+
+
 def _parse_chunk(lines: list[str], idx: list[int], width: int) -> FloatArray | None:
     """NumPy's fast reader on plain numeric CSV lines; ``None`` when anything is unusual."""
+    if _NOT_UTF8.search("".join(lines)) or any(ln.count(",") >= width for ln in lines):
+        return None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")
-            out = np.loadtxt(lines, delimiter=",", usecols=idx, ndmin=2, dtype=float)
+            out = np.loadtxt(lines, delimiter=",", usecols=idx, ndmin=2, dtype=float, comments=None)
     except (ValueError, UserWarning):
         return None
-    if out.shape[0] != sum(1 for ln in lines if ln.strip()) or not np.all(np.isfinite(out)):
+    if out.shape[0] != sum(1 for ln in lines if ln.strip()) or not np.all(np.abs(out) <= MAX_ABS_MM):
         return None
     return out
 
 
 def _scan_chunk(p: Path, header: list[str], numbered: list[tuple[int, str]]) -> FloatArray:
     """Cell-by-cell parse of a chunk, raising with the file row and column of the first bad cell."""
-    rows = list(csv.reader([ln for _, ln in numbered]))
-    out = np.empty((len(rows), 3))
-    for k, ((row_no, _), row) in enumerate(zip(numbered, rows, strict=True)):
+    _check_bytes(p, numbered)
+    out = np.empty((len(numbered), 3))
+    for k, (row_no, line) in enumerate(numbered):
+        try:
+            row = next(csv.reader([line]))
+        except csv.Error as exc:
+            raise PkmcalError(f"{p}, row {row_no}: not readable as CSV ({exc})") from None
+        _check_width(p, header, row, row_no)
         out[k] = _columns(p, header, [row], POSITION_COLUMNS, first_row=row_no)[0]
     return out
 
@@ -248,16 +360,17 @@ def read_measurements(path: str | Path) -> Measurements:
         cell, an incomplete orientation (some of ``rx, ry, rz`` only), or a file without data rows.
     """
     p = Path(path)
-    header, data = _read_table(p)
+    t = _read_table(p)
+    header, data = t.header, t.data
     if not data:
         raise PkmcalError(f"{p} has a header but no data rows")
     if "pose" in header or "target" in header:
-        return _read_target_measurements(p, header, data)
+        return _read_target_measurements(p, t)
     _columns(p, header, [], JOINT_COLUMNS + POSITION_COLUMNS)  # all missing columns named at once
-    q_deg = _columns(p, header, data, JOINT_COLUMNS)
+    q_deg = _columns(p, header, data, JOINT_COLUMNS, rows=t.rows)
     _check_degrees(p, q_deg)
     q = np.radians(q_deg)
-    pos = _columns(p, header, data, POSITION_COLUMNS)
+    pos = _columns(p, header, data, POSITION_COLUMNS, rows=t.rows)
     present = [c for c in ORIENTATION_COLUMNS if c in header]
     rot = None
     if present:
@@ -267,7 +380,7 @@ def read_measurements(path: str | Path) -> Measurements:
                 f"{p}: orientation needs all of rx,ry,rz; missing: {', '.join(missing)} "
                 "(leave all three out for position-only data)"
             )
-        rot = np.radians(_columns(p, header, data, ORIENTATION_COLUMNS))
+        rot = np.radians(_columns(p, header, data, ORIENTATION_COLUMNS, rows=t.rows))
     return Measurements(q=q, position=pos, rotvec=rot, source=str(p))
 
 
@@ -284,8 +397,9 @@ def _check_degrees(path: Path, q_deg: FloatArray) -> None:
         )
 
 
-def _read_target_measurements(p: Path, header: list[str], data: list[list[str]]) -> Measurements:
+def _read_target_measurements(p: Path, t: _Table) -> Measurements:
     """``pose,target,q1,q2,q3,x,y,z`` rows: group by pose, check the joints agree within a pose."""
+    header, data, rows = t.header, t.data, t.rows
     for col in ("pose", "target"):
         if col not in header:
             raise PkmcalError(f"{p}: target measurements need both columns pose and target; missing: {col}")
@@ -296,9 +410,9 @@ def _read_target_measurements(p: Path, header: list[str], data: list[list[str]])
             "the orientation follows from the target positions"
         )
     _columns(p, header, [], ("pose", "target", *JOINT_COLUMNS, *POSITION_COLUMNS))
-    qd = _columns(p, header, data, JOINT_COLUMNS)
+    qd = _columns(p, header, data, JOINT_COLUMNS, rows=rows)
     _check_degrees(p, qd)
-    pos = _columns(p, header, data, POSITION_COLUMNS)
+    pos = _columns(p, header, data, POSITION_COLUMNS, rows=rows)
     ip, it = header.index("pose"), header.index("target")
     labels: list[str] = []
     first_row: dict[str, int] = {}
@@ -309,11 +423,11 @@ def _read_target_measurements(p: Path, header: list[str], data: list[list[str]])
         pose = row[ip].strip() if ip < len(row) else ""
         target = row[it].strip() if it < len(row) else ""
         if not pose:
-            raise PkmcalError(f"{p}, row {r + 2}, column pose: empty cell")
+            raise PkmcalError(f"{p}, row {rows[r]}, column pose: empty cell")
         if not target:
-            raise PkmcalError(f"{p}, row {r + 2}, column target: empty cell")
+            raise PkmcalError(f"{p}, row {rows[r]}, column target: empty cell")
         if (pose, target) in seen:
-            raise PkmcalError(f"{p}, row {r + 2}: target {target!r} of pose {pose!r} is measured twice")
+            raise PkmcalError(f"{p}, row {rows[r]}: target {target!r} of pose {pose!r} is measured twice")
         seen.add((pose, target))
         if pose not in first_row:
             first_row[pose] = r
@@ -323,7 +437,7 @@ def _read_target_measurements(p: Path, header: list[str], data: list[list[str]])
         r0 = first_row[pose]
         if np.max(np.abs(qd[r] - qd[r0])) > 1e-6:
             raise PkmcalError(
-                f"{p}, row {r + 2}: joints of pose {pose!r} differ from its row {r0 + 2} "
+                f"{p}, row {rows[r]}: joints of pose {pose!r} differ from its row {rows[r0]} "
                 f"({qd[r].tolist()} vs {qd[r0].tolist()} deg)"
             )
         names.append(target)
@@ -351,20 +465,20 @@ def read_registration(path: str | Path) -> tuple[FloatArray, FloatArray]:
     base, tracker : ndarray, shape (K, 3)
     """
     p = Path(path)
-    header, data = _read_table(p)
-    if len(data) < 3:
-        raise PkmcalError(f"{p}: a registration needs at least 3 points (rows), got {len(data)}")
-    v = _columns(p, header, data, REGISTRATION_COLUMNS)
+    t = _read_table(p)
+    if len(t.data) < 3:
+        raise PkmcalError(f"{p}: a registration needs at least 3 points (rows), got {len(t.data)}")
+    v = _columns(p, t.header, t.data, REGISTRATION_COLUMNS, rows=t.rows)
     return v[:, :3], v[:, 3:]
 
 
 def read_targets(path: str | Path) -> FloatArray:
     """Read a target CSV file with columns ``x,y,z`` (mm, base frame); shape (N, 3)."""
     p = Path(path)
-    header, data = _read_table(p)
-    if not data:
+    t = _read_table(p)
+    if not t.data:
         raise PkmcalError(f"{p} has a header but no data rows")
-    return _columns(p, header, data, POSITION_COLUMNS)
+    return _columns(p, t.header, t.data, POSITION_COLUMNS, rows=t.rows)
 
 
 def _fmt(v: float) -> str:

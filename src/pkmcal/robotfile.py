@@ -43,6 +43,8 @@ TOP_KEYS = ("kind", "name", "serial", "geometry", "targets", "limits")
 
 #: A robot file whose lengths are all below this (mm) looks like it was written in metres.
 METRES_LIKE_MM = 5.0
+#: Largest magnitude accepted for a length or a coordinate of a robot file (mm): 1 km.
+MAX_ABS_MM = 1e6
 
 
 def load_robot(path: str | Path) -> DeltaGeometry:
@@ -111,11 +113,11 @@ def robot_from_dict(data: dict[str, Any], source: str = "robot") -> DeltaGeometr
         if name == "tcp":
             if not (isinstance(v, list) and len(v) == 3 and all(_is_number(c) for c in v)):
                 raise PkmcalError(f"{source}: geometry.tcp must be a list of 3 numbers (mm), got {v!r}")
-            values[name] = tuple(float(c) for c in v)
+            values[name] = tuple(_plausible(c, "geometry.tcp", source) for c in v)
         else:
             if not _is_number(v):
                 raise PkmcalError(f"{source}: geometry.{name} must be a number (mm), got {v!r}")
-            values[name] = float(v)
+            values[name] = _plausible(v, f"geometry.{name}", source)
     _check_millimetres(values, source)
     targets = data.get("targets", {})
     if not isinstance(targets, dict):
@@ -126,7 +128,7 @@ def robot_from_dict(data: dict[str, Any], source: str = "robot") -> DeltaGeometr
             raise PkmcalError(
                 f"{source}: targets.{name} must be a list of 3 numbers (mm, plate frame), got {v!r}"
             )
-        tlist.append((str(name), (float(v[0]), float(v[1]), float(v[2]))))
+        tlist.append((str(name), tuple(_plausible(c, f"targets.{name}", source) for c in v)))
     unknown_top = sorted(set(data) - set(TOP_KEYS))
     if unknown_top:
         raise PkmcalError(
@@ -151,6 +153,17 @@ def robot_from_dict(data: dict[str, Any], source: str = "robot") -> DeltaGeometr
 
 def _is_number(v: object) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _plausible(v: float, key: str, source: str) -> float:
+    """``v`` as a float, or an error for NaN, inf or a magnitude beyond :data:`MAX_ABS_MM`."""
+    x = float(v)
+    if not math.isfinite(x) or abs(x) > MAX_ABS_MM:
+        raise PkmcalError(
+            f"{source}: {key} = {v!r} is not a plausible value (a finite number of mm, at most "
+            f"{MAX_ABS_MM:g} in magnitude)"
+        )
+    return x
 
 
 def _check_millimetres(values: dict[str, Any], source: str) -> None:
