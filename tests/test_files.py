@@ -154,3 +154,183 @@ def test_chunked_targets_equal_the_whole_file_and_name_bad_rows(tmp_path: Path) 
         np.array([[float(v) for v in ln.split(",")] for ln in format_joint_rows(q).splitlines()])
     )
     np.testing.assert_allclose(back, q, rtol=1e-15)
+
+
+# --- issue 9: new robot-file keys and messages ---------------------------------------------------------
+
+LIMITED = GOOD_ROBOT.replace('kind = "delta"\n', 'kind = "delta"\nname = "picker 3"\nserial = "D-0042"\n') + (
+    "\n[limits]\nq_min_deg = -60\nq_max_deg = [80, 85.5, 90]\n"
+)
+
+
+def test_robot_name_serial_and_joint_limits(tmp_path: Path) -> None:
+    g = load_robot(write(tmp_path, "r.toml", LIMITED))
+    assert (g.name, g.serial) == ("picker 3", "D-0042")
+    assert g.joint_limits == (
+        (np.radians(-60.0), np.radians(80.0)),
+        (np.radians(-60.0), np.radians(85.5)),
+        (np.radians(-60.0), np.radians(90.0)),
+    )
+    d = robot_to_dict(g)
+    assert d["name"] == "picker 3" and d["serial"] == "D-0042"
+    assert d["limits"] == {"q_min_deg": [-60.0, -60.0, -60.0], "q_max_deg": [80.0, 85.5, 90.0]}
+    # written back and read again: the same robot; without the keys, none of them is written
+    assert load_robot(write(tmp_path, "again.toml", robot_to_toml(g))) == g
+    plain = robot_to_dict(DeltaGeometry())
+    assert "name" not in plain and "serial" not in plain and "limits" not in plain
+    assert DeltaGeometry().joint_limits is None and DeltaGeometry().name == ""
+    # names with quotes, backslashes and non-ASCII survive the round trip
+    odd = DeltaGeometry(name='Zelle "Süd" \\ 2', serial="\t7", targets=(("T 1", (1.0, 2.0, 3.0)),))
+    assert load_robot(write(tmp_path, "odd.toml", robot_to_toml(odd))) == odd
+
+
+@pytest.mark.parametrize(
+    ("limits", "message"),
+    [
+        ("q_min_deg = 10\nq_max_deg = 10\n", "joint 1: q_min_deg = 10 must be below q_max_deg = 10"),
+        ("q_min_deg = [-60, -60, 95]\nq_max_deg = 90\n", "joint 3: q_min_deg = 95 must be below"),
+        ("q_min_deg = [-60, -60]\nq_max_deg = 90\n", "limits.q_min_deg must be a number (deg) for all three"),
+        ("q_min_deg = '-60'\nq_max_deg = 90\n", "limits.q_min_deg must be a number"),
+        ("q_min_deg = -60\n", "[limits] needs both q_min_deg and q_max_deg; missing: q_max_deg"),
+        (
+            "q_min_deg = -60\nq_max_deg = 200\n",
+            "limits.q_max_deg of joint 1 must be a finite angle within -180",
+        ),
+        ("q_min_deg = nan\nq_max_deg = 90\n", "must be a finite angle"),
+        ("q_min = -60\nq_max_deg = 90\n", "unknown key(s) in [limits]: q_min"),
+    ],
+)
+def test_bad_joint_limits(tmp_path: Path, limits: str, message: str) -> None:
+    path = write(tmp_path, "lim.toml", GOOD_ROBOT + "\n[limits]\n" + limits)
+    with pytest.raises(PkmcalError) as exc:
+        load_robot(path)
+    assert message in str(exc.value) and "lim.toml" in str(exc.value)
+
+
+def test_bad_limits_and_names_in_code() -> None:
+    with pytest.raises(PkmcalError, match="joint 2: the lower limit 10 deg must be below the upper limit 5"):
+        DeltaGeometry(joint_limits=((-1.0, 1.0), (np.radians(10), np.radians(5)), (-1.0, 1.0)))
+    with pytest.raises(PkmcalError, match="three finite"):
+        DeltaGeometry(joint_limits=((-1.0, 1.0),))
+    with pytest.raises(PkmcalError, match="within -180 to 180 deg"):
+        DeltaGeometry(joint_limits=((-4.0, 1.0),) * 3)
+    with pytest.raises(PkmcalError, match=r"DeltaGeometry\.serial must be a string"):
+        DeltaGeometry(serial=42)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (GOOD_ROBOT.replace('kind = "delta"\n', 'kind = "delta"\nname = 3\n'), "name must be a string"),
+        (GOOD_ROBOT + "owner = 'me'\n", "unknown key(s) in [geometry]: owner"),
+        ("colour = 3\n" + GOOD_ROBOT, "unknown key(s) colour (expected kind, name, serial"),
+        (
+            GOOD_ROBOT.replace("rod_length = 1105.93", "rod_length = 100.0"),
+            "cannot be assembled at q = 0 (arms horizontal): rod_length = 100 mm is not longer than "
+            "base_radius + arm_length - platform_radius = 651.98 mm",
+        ),
+        (
+            GOOD_ROBOT.replace("rod_length = 1105.93", "rod_length = 651.98"),
+            "cannot be assembled at q = 0",
+        ),
+        (
+            "\n".join(
+                ln.replace(" = 200.0", " = 0.2")
+                .replace(" = 500.0", " = 0.5")
+                .replace(" = 1105.93", " = 1.10593")
+                .replace(" = 48.02", " = 0.04802")
+                .replace(" = 100.0", " = 0.1")
+                for ln in GOOD_ROBOT.splitlines()
+            ),
+            "every length in [geometry] is below 5 mm (the longest is rod_length = 1.10593); robot files "
+            "are in millimetres",
+        ),
+        (
+            GOOD_ROBOT.replace("rod_length = 1105.93", "rod_length = 1e300"),
+            "rod_length = 1e+300 is not a plausible",
+        ),
+        (
+            GOOD_ROBOT.replace("rod_length = 1105.93", "rod_length = inf"),
+            "rod_length = inf is not a plausible",
+        ),
+        (GOOD_ROBOT.replace("tcp = [0.0, 0.0, -100.0]", "tcp = [0.0, 0.0, nan]"), "geometry.tcp = nan"),
+    ],
+)
+def test_bad_robot_files_issue_9(tmp_path: Path, text: str, message: str) -> None:
+    path = write(tmp_path, "bad.toml", text)
+    with pytest.raises(PkmcalError) as exc:
+        load_robot(path)
+    assert message in str(exc.value) and "bad.toml" in str(exc.value)
+
+
+def test_robot_file_with_bom_crlf_or_other_bytes(tmp_path: Path) -> None:
+    g = load_robot(write(tmp_path, "r.toml", LIMITED))
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + LIMITED.replace("\n", "\r\n").encode())
+    assert load_robot(bom) == g
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes(LIMITED.replace("picker 3", "Zelle S\xfcd").encode("latin-1"))
+    with pytest.raises(PkmcalError, match=r"latin.toml is not UTF-8 text \(line 2: byte 0xfc\); save it as"):
+        load_robot(latin)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("q1;q2;q3;x;y;z\n1;2;3;4;5;6\n", "the file seems to use ';' as separator"),
+        ("q1\tq2\tq3\tx\ty\tz\n1\t2\t3\t4\t5\t6\n", "the file seems to use tabs as separator"),
+        (
+            "q1,q2,q3,x,y,z\n1,2,3;4;5;6\n",
+            "row 2, column q3: '3;4;5;6' is not a number (the row seems to use",
+        ),
+        ("q1,q2,q3,x,y,z\n1,2,3,4,5,6,7\n", "row 2: 7 cells but the header has 6 columns"),
+        (
+            "q1,q2,q3,x,y,z\n1,2,3,1e300,5,6\n",
+            "row 2, column x: '1e300' is not a plausible value (|x| must be",
+        ),
+        (
+            "q1,q2,q3,x,y,z\n1,2,3600,4,5,6\n",
+            "row 2, column q3: '3600' is not a plausible value (|q3| must be",
+        ),
+        ("q1,q2,q3,x,y,z\n\n\n1,2,3,4,5,6\n1,2,3,4,,6\n", "row 5, column y: empty cell"),
+    ],
+)
+def test_bad_measurement_files_issue_9(tmp_path: Path, text: str, message: str) -> None:
+    path = write(tmp_path, "meas.csv", text)
+    with pytest.raises(PkmcalError) as exc:
+        read_measurements(path)
+    assert message in str(exc.value) and "meas.csv" in str(exc.value)
+
+
+def test_csv_with_bom_crlf_trailing_comma_or_other_bytes(tmp_path: Path) -> None:
+    path = tmp_path / "m.csv"
+    path.write_bytes(b"\xef\xbb\xbfq1,q2,q3,x,y,z\r\n10,20,30,4,5,6,\r\n")
+    m = read_measurements(path)
+    np.testing.assert_array_equal(m.position, [[4.0, 5.0, 6.0]])
+    path.write_bytes(b"x,y,z\n1,2,3\n4,5,6\xb0\n")
+    for read in (read_targets, read_measurements):
+        with pytest.raises(PkmcalError, match=r"m.csv, row 3: byte 0xb0 is not UTF-8 text"):
+            read(path)
+
+
+def test_kinematics_errors_number_poses_from_1_in_the_users_terms() -> None:
+    from pkmcal.delta_simplified import forward_simplified, inverse_simplified
+    from pkmcal.params import relabel_pose
+
+    g = DeltaGeometry(rod_length=700.0)
+    q = np.radians([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 0.0, 150.0]])  # the third has no solution
+    with pytest.raises(PkmcalError) as exc:
+        forward_simplified(q, g)
+    msg = str(exc.value)
+    assert msg.startswith("the joints of pose 3 (q = 0, 0, 150 deg) have no forward solution")
+    assert "FPR" not in msg and "pose 2" not in msg
+    # a caller that knows the file's labels names the pose as the file does
+    assert str(relabel_pose(exc.value, ["7", "8", "12"])).startswith("the joints of pose 12 (q = 0, 0, 150")
+    with pytest.raises(PkmcalError) as exc:
+        inverse_simplified([[0.0, 0.0, -1000.0], [0.0, 0.0, -3000.0]], g)
+    assert str(exc.value).startswith("target 2 (x = [0.0, 0.0, -3000.0] mm) is out of reach of chain 1")
+    with pytest.raises(PkmcalError) as exc:
+        inverse_simplified([[0.0, 0.0, -3000.0]], g)
+    assert str(exc.value).startswith("the target (x = [0.0, 0.0, -3000.0] mm) is out of reach")
+    other = PkmcalError("not about a pose")
+    assert relabel_pose(other, ["1"]) is other

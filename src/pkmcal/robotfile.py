@@ -68,13 +68,16 @@ def load_robot(path: str | Path) -> DeltaGeometry:
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8-sig")
+        raw = p.read_bytes()
     except OSError as exc:
         raise PkmcalError(f"cannot read robot file {p}: {exc.strerror or exc}") from exc
+    try:
+        text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
         raise PkmcalError(
-            f"robot file {p} is not UTF-8 text (byte {exc.start} cannot be decoded); save it as UTF-8"
-        ) from exc
+            f"robot file {p} is not UTF-8 text (line {line}: byte {raw[exc.start]:#04x}); save it as UTF-8"
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
