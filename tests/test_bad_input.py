@@ -164,3 +164,65 @@ def test_target_out_of_reach_names_the_row(files: dict[str, Path]) -> None:
     assert proc.returncode == 2 and "cannot read calibration file" in proc.stderr
     proc = pkmcal("report", calib, "--out", d / "r.html")
     assert proc.returncode == 0 and (d / "r.html").read_text().startswith("<!DOCTYPE html>")
+
+
+# --- issue 9: the readers' new bad-input rows ----------------------------------------------------------
+
+
+def test_semicolon_or_tab_separated_measurements(files: dict[str, Path]) -> None:
+    lines = good_lines(files)
+    err = failing_identify(files, "\n".join(ln.replace(",", ";") for ln in lines) + "\n")
+    assert "case.csv: the file seems to use ';' as separator" in err
+    assert "pkmcal reads comma-separated files" in err
+    err = failing_identify(files, "\n".join(ln.replace(",", "\t") for ln in lines) + "\n")
+    assert "case.csv: the file seems to use tabs as separator" in err
+
+
+def test_implausible_number_and_wide_row(files: dict[str, Path]) -> None:
+    lines = good_lines(files)
+    cells = lines[2].split(",")
+    cells[3] = "1e300"
+    err = failing_identify(files, "\n".join([*lines[:2], ",".join(cells), *lines[3:]]) + "\n")
+    assert "case.csv, row 3, column x: '1e300' is not a plausible value (|x| must be at most 1e+06 mm)" in err
+    assert "RuntimeWarning" not in err
+    err = failing_identify(files, "\n".join([*lines[:4], lines[4] + ",7", *lines[5:]]) + "\n")
+    assert "case.csv, row 5: 10 cells but the header has 9 columns" in err
+
+
+def failing_robot(files: dict[str, Path], text: str) -> str:
+    robot = files["dir"] / "case.toml"
+    robot.write_text(text)
+    out = files["dir"] / "out" / "calib.json"
+    out.parent.mkdir(exist_ok=True)
+    out.unlink(missing_ok=True)
+    proc = pkmcal(
+        "identify", "--robot", robot, "--measurements", files["meas"], "--validate", "none", "--out", out
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert not out.exists()
+    return proc.stderr
+
+
+def test_robot_file_in_metres(files: dict[str, Path]) -> None:
+    g = DeltaGeometry(
+        base_radius=0.2, arm_length=0.5, rod_length=1.10593, platform_radius=0.04802, rod_spacing=0.1
+    )
+    err = failing_robot(files, robot_to_toml(g))
+    assert "case.toml: every length in [geometry] is below 5 mm" in err
+    assert "robot files are in millimetres" in err and "multiply them (and tcp) by 1000" in err
+
+
+def test_rods_too_short_blame_the_robot_file(files: dict[str, Path]) -> None:
+    text = robot_to_toml(G).replace("rod_length = 1105.93", "rod_length = 100.0")
+    err = failing_robot(files, text)
+    assert "case.toml: the robot of [geometry] cannot be assembled at q = 0" in err
+    assert "rod_length = 100 mm" in err
+    assert "meas.csv" not in err
+
+
+def test_bad_joint_limits_and_names(files: dict[str, Path]) -> None:
+    text = robot_to_toml(G) + "\n[limits]\nq_min_deg = 80\nq_max_deg = -60\n"
+    err = failing_robot(files, text)
+    assert "case.toml: [limits] of joint 1: q_min_deg = 80 must be below q_max_deg = -60" in err
+    err = failing_robot(files, "serial = 42\n" + robot_to_toml(G))
+    assert "case.toml: serial must be a string (in quotes), got 42" in err
