@@ -111,7 +111,7 @@ def robot_from_dict(data: dict[str, Any], source: str = "robot") -> DeltaGeometr
     if missing:
         raise PkmcalError(f"{source}: missing key(s) in [geometry]: {', '.join(missing)}")
     values: dict[str, Any] = {}
-    for name in known:
+    for name in (*LENGTH_FIELDS, "tcp"):
         v = geo[name]
         if name == "tcp":
             if not (isinstance(v, list) and len(v) == 3 and all(_is_number(c) for c in v)):
@@ -121,6 +121,8 @@ def robot_from_dict(data: dict[str, Any], source: str = "robot") -> DeltaGeometr
             if not _is_number(v):
                 raise PkmcalError(f"{source}: geometry.{name} must be a number (mm), got {v!r}")
             values[name] = _plausible(v, f"geometry.{name}", source)
+            if values[name] <= 0:
+                raise PkmcalError(f"{source}: geometry.{name} must be a positive length in mm, got {v!r}")
     _check_millimetres(values, source)
     targets = data.get("targets", {})
     if not isinstance(targets, dict):
