@@ -8,6 +8,7 @@ against the physics that separates them (a plate that tilts only when a parallel
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,6 +29,7 @@ from pkmcal.delta import (
 )
 from pkmcal.delta_simplified import CLASSICAL_LAYOUT, DeltaGeometry, forward_simplified, inverse_simplified
 from pkmcal.identification import analyse_identifiability, global_sensitivity
+from pkmcal.measurements import iter_targets, read_measurements, read_registration, read_targets
 from pkmcal.params import FloatArray
 from pkmcal.rotations import rotation_matrix, rotation_vector
 
@@ -512,3 +514,112 @@ def test_identifiable_parameters_over_the_workspace() -> None:
         others = np.delete(W, j, axis=1)
         coef, *_ = np.linalg.lstsq(others, W[:, j], rcond=None)
         assert np.linalg.norm(W[:, j] - others @ coef) > 1e-4, name
+
+
+# --- the Delta's input files: plate-target measurements, compensation targets, registration points ----
+
+TARGET_HEADER = "pose,target,q1,q2,q3,x,y,z\n"
+
+
+def _csv(tmp_path: Path, name: str, text: str) -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_target_measurements_read_by_pose(tmp_path: Path) -> None:
+    text = TARGET_HEADER + "a,T1,1,2,3,10,0,-900\na,T2,1,2,3,11,0,-900\nb,T1,4,5,6,12,0,-900\n"
+    m = read_measurements(_csv(tmp_path, "t.csv", text))
+    assert m.labels == ("a", "b") and m.target_names == ("T1", "T2", "T1")
+    np.testing.assert_array_equal(m.target_pose, [0, 0, 1])
+    np.testing.assert_allclose(np.degrees(m.q), [[1, 2, 3], [4, 5, 6]])
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        # the joints of one pose must be the same on all its rows (row 4 is the third file row of pose 2)
+        (
+            TARGET_HEADER + "1,T1,1,2,3,0,0,-900\n2,T1,4,5,6,0,0,-900\n2,T2,4,5,6.5,0,0,-900\n",
+            r"t\.csv, row 4: joints of pose '2' differ from its row 3 "
+            r"\(\[4\.0, 5\.0, 6\.5\] vs \[4\.0, 5\.0, 6\.0\]",
+        ),
+        (
+            "pose,q1,q2,q3,x,y,z\n1,1,2,3,0,0,-900\n",
+            r"t\.csv: target measurements need both columns pose and target; missing: target",
+        ),
+        (
+            "pose,target,q1,q2,q3,x,y,z,rx,ry,rz\n1,T1,1,2,3,0,0,-900,0,0,0\n",
+            r"t\.csv: columns rx,ry,rz are not read with pose,target rows",
+        ),
+        (
+            TARGET_HEADER + "1,T1,1,2,3,0,0,-900\n,T2,1,2,3,0,0,-900\n",
+            r"t\.csv, row 3, column pose: empty cell",
+        ),
+        (
+            TARGET_HEADER + "1,T1,1,2,3,0,0,-900\n1,,1,2,3,0,0,-900\n",
+            r"t\.csv, row 3, column target: empty cell",
+        ),
+        (
+            TARGET_HEADER + "1,T1,1,2,3,0,0,-900\n1,T1,1,2,3,0,0,-901\n",
+            r"t\.csv, row 3: target 'T1' of pose '1' is measured twice",
+        ),
+        (TARGET_HEADER + "1,T1,1,2,3,0,abc,-900\n", r"t\.csv, row 2, column y: 'abc' is not a number"),
+    ],
+    ids=[
+        "joints-differ",
+        "no-target-column",
+        "orientation-columns",
+        "empty-pose",
+        "empty-target",
+        "twice",
+        "text",
+    ],
+)
+def test_target_measurement_errors_name_file_row_and_column(tmp_path: Path, text: str, message: str) -> None:
+    with pytest.raises(PkmcalError, match=message):
+        read_measurements(_csv(tmp_path, "t.csv", text))
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("x,y\n0,0\n", r"c\.csv needs columns x,y,z; missing: z"),
+        ("x,y,z\n", r"c\.csv has a header but no data rows"),
+        ("", r"c\.csv is empty"),
+        ("x,y,z\n0,0,-900\n1,abc,-900\n", r"c\.csv, row 3, column y: 'abc' is not a number"),
+        ("x,y,z\n0,0,-900\n1,2,nan\n", r"c\.csv, row 3, column z: 'nan' is not a finite number"),
+        ("x,y,z\n0,0,-900\n1,,-900\n", r"c\.csv, row 3, column y: empty cell"),
+    ],
+    ids=["missing-column", "no-rows", "empty", "text", "nan", "empty-cell"],
+)
+def test_compensation_target_errors_name_file_row_and_column(tmp_path: Path, text: str, message: str) -> None:
+    """The in-memory reader and the chunked one (used by ``pkmcal compensate``) say the same."""
+    p = _csv(tmp_path, "c.csv", text)
+    with pytest.raises(PkmcalError, match=message):
+        read_targets(p)
+    with pytest.raises(PkmcalError, match=message):
+        list(iter_targets(p, chunk_rows=1))
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "x_base,y_base,z_base,x,y,z\n0,0,0,1,1,1\n1,0,0,2,1,1\n",
+            r"r\.csv: a registration needs at least 3 points",
+        ),
+        (
+            "x_base,z_base,x,y,z\n0,0,1,1,1\n1,0,2,1,1\n0,1,1,2,1\n",
+            r"r\.csv needs columns .*; missing: y_base",
+        ),
+        (
+            "x_base,y_base,z_base,x,y,z\n0,0,0,1,1,1\n1,0,0,2,1,1\n0,1,0,1,x,1\n",
+            r"r\.csv, row 4, column y: 'x' is not a number",
+        ),
+    ],
+    ids=["two-points", "missing-column", "text"],
+)
+def test_registration_errors_name_file_row_and_column(tmp_path: Path, text: str, message: str) -> None:
+    with pytest.raises(PkmcalError, match=message):
+        read_registration(_csv(tmp_path, "r.csv", text))
