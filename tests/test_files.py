@@ -293,6 +293,10 @@ def test_robot_file_with_bom_crlf_or_other_bytes(tmp_path: Path) -> None:
             "row 2, column q3: '3600' is not a plausible value (|q3| must be",
         ),
         ("q1,q2,q3,x,y,z\n\n\n1,2,3,4,5,6\n1,2,3,4,,6\n", "row 5, column y: empty cell"),
+        (
+            "Q1,Q2,Q3,X,Y,Z\n1,2,3,4,5,6\n",
+            "missing: q1, q2, q3, x, y, z (header: Q1,Q2,Q3,X,Y,Z; column names",
+        ),
     ],
 )
 def test_bad_measurement_files_issue_9(tmp_path: Path, text: str, message: str) -> None:

@@ -41,7 +41,7 @@ from pkmcal.measurements import (
 from pkmcal.robotfile import load_robot, robot_to_dict, robot_to_toml
 
 SETTINGS = settings(
-    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 
 #: Replacement cells: garbage, empty, non-finite, huge, and valid numbers in odd spellings.

@@ -214,9 +214,11 @@ def _columns(
     """
     missing = [n for n in names if n not in header]
     if missing:
+        near = [h for h in header if h.lower() in missing and h not in names]
+        hint = f"; column names are lower case: found {', '.join(near)}" if near else ""
         raise PkmcalError(
             f"{path} needs columns {','.join(names)}; missing: {', '.join(missing)} "
-            f"(header: {','.join(header)})"
+            f"(header: {','.join(header)}{hint})"
         )
     idx = [header.index(n) for n in names]
     width = max(idx) + 1
