@@ -12,6 +12,7 @@ import numpy as np
 from pkmcal import delta, delta_simplified
 from pkmcal.compensation import compensation_accuracy, tcp_standard_deviation
 from pkmcal.delta_calibration import (
+    WORKSPACE_Q_DEG,
     Calibration,
     CompensationMethod,
     Method,
@@ -266,13 +267,30 @@ class WorkspaceError:
     compensated: bool
 
 
+def _joints_within_limits(geometry: DeltaGeometry, n: int, rng: np.random.Generator) -> FloatArray:
+    """``n`` workspace joints (rad) inside ``geometry.joint_limits`` (all of them when it has none)."""
+    if geometry.joint_limits is None:
+        return workspace_joints(geometry, n, rng)
+    lo, hi = np.array(geometry.joint_limits, dtype=float).T
+    out = np.empty((0, 3))
+    for _ in range(20):
+        q = workspace_joints(geometry, n, rng)
+        out = np.concatenate([out, q[np.all((q >= lo) & (q <= hi), axis=1)]])[:n]
+        if out.shape[0] == n:
+            return out
+    raise PkmcalError(
+        f"fewer than {n} of the workspace joints pkmcal samples (q in {WORKSPACE_Q_DEG} deg) are within the "
+        "robot's joint limits"
+    )
+
+
 def calibration_workspace_error(
     calibration: Calibration, n_targets: int = WORKSPACE_REPORT_POSES, seed: int = 0
 ) -> WorkspaceError:
     """TCP error over the workspace before and after compensation, from a calibration alone.
 
     The joints are spread over the workspace as in simulation (:func:`pkmcal.delta_calibration.
-    workspace_joints`, seeded), with the robot's tool.
+    workspace_joints`, seeded), within the robot's joint limits when it has them, with the robot's tool.
 
     Parameters
     ----------
@@ -289,11 +307,12 @@ def calibration_workspace_error(
     Raises
     ------
     PkmcalError
-        If the covariance of the file does not match its parameters.
+        If the covariance of the file does not match its parameters, or too few workspace joints are
+        within the robot's joint limits.
     """
     g = calibration.geometry
     lay = calibration.layout
-    q = workspace_joints(g, n_targets, np.random.default_rng(seed))
+    q = _joints_within_limits(g, n_targets, np.random.default_rng(seed))
     dk = calibration.dk
     if calibration.model == "complete":
         x = delta.forward_complete(q, g).tcp

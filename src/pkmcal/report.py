@@ -1,16 +1,21 @@
 """One self-contained HTML report of a calibration file (the dict ``pkmcal identify`` writes).
 
-Reads the calibration dict only (no computation beyond display statistics such as correlations); figures are
-drawn with Matplotlib into PNG data URIs and the CSS is inline, so the report is one file that refers to
-nothing outside itself. Every text taken from the file is HTML-escaped.
+Reads the calibration dict; the only computation beyond display statistics (correlations) is the TCP error
+over the workspace before and after compensation (:func:`pkmcal.delta_study.calibration_workspace_error`),
+from the identified parameters and their covariance. Figures are drawn with Matplotlib into PNG data URIs and
+the CSS is inline, so the report is one file that refers to nothing outside itself. Every text taken from the
+file is HTML-escaped. Keys added by later versions (``verdict``, ``warnings``, ``created``, per-pose residuals
+in mm, per-point validation, robot name and serial) are shown when present; older files render without them.
 """
 
 from __future__ import annotations
 
 import base64
+import datetime
 import html
 import io
 import math
+import re
 import shlex
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -51,14 +56,26 @@ _VALIDATION_ROWS = {
 }
 
 _CSS = """
-body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222;line-height:1.4}
-h1{font-size:1.5em}h2{border-bottom:1px solid #ccc;margin-top:1.8em}
-table{border-collapse:collapse;margin:.6em 0;font-size:.9em}
-th,td{border:1px solid #ddd;padding:.2em .6em;text-align:left;vertical-align:top}
+body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;padding:0 1.5em;color:#222;
+line-height:1.45;font-size:16px}
+h1{font-size:1.55em;margin-bottom:.3em}h2{border-bottom:1px solid #ccc;margin-top:1.8em}
+h3{margin-bottom:.3em}
+table{border-collapse:collapse;margin:.6em 0;font-size:.92em}
+th,td{border:1px solid #ddd;padding:.25em .6em;text-align:left;vertical-align:top}
 th{background:#f3f3f3}td.num{text-align:right;font-variant-numeric:tabular-nums}
-tr.held td{color:#888}code{background:#f5f5f5;padding:.1em .3em;word-break:break-all}
+tr.held td{color:#888}tr.flagged td{background:#fdecea}
+code{background:#f5f5f5;padding:.1em .3em;word-break:break-all}
+.verdict{font-size:1.2em;font-weight:700;padding:.7em 1em;margin:1em 0 .5em;border-radius:4px}
+.verdict.ok{background:#e6f4ea;border:2px solid #2e7d32;color:#1b5e20}
+.verdict.check{background:#fff3cd;border:2px solid #e0a800;color:#5c4400}
+.verdict.unknown{background:#f3f3f3;border:2px solid #999;color:#444;font-weight:600;font-size:1em}
 .warning{background:#fff3cd;border:2px solid #e0a800;padding:.6em 1em;margin:1em 0;font-weight:600}
-figure{margin:1em 0}img{max-width:100%}.note{color:#555;font-size:.9em}
+.warnings{background:#fff8e1;border-left:6px solid #e0a800;padding:.5em 1em .5em 2.2em;margin:.5em 0 1em}
+.warnings li{margin:.35em 0}.warnings code{background:#ffeeba}
+.opt{white-space:nowrap;font-family:ui-monospace,monospace}
+figure{margin:1em 0}img{max-width:100%;height:auto}.note{color:#555;font-size:.92em}
+details{margin:.6em 0}summary{cursor:pointer;font-weight:600}
+.scroll{max-height:28em;overflow:auto;display:inline-block;border:1px solid #eee}
 """
 
 
@@ -100,7 +117,10 @@ def _table(header: Sequence[str], rows: Iterable[Sequence[object]], row_class: S
 
 
 def _kv(pairs: Iterable[tuple[str, object]]) -> str:
-    rows = "".join(f"<tr><th>{_e(k)}</th>{_cell(v)}</tr>" for k, v in pairs)
+    """A two-column table of names and values (values left-aligned: one value per row, not a column)."""
+    rows = "".join(
+        f"<tr><th>{_e(k)}</th><td>{v if isinstance(v, _Html) else _num(v)}</td></tr>" for k, v in pairs
+    )
     return f"<table><tbody>{rows}</tbody></table>"
 
 
@@ -156,11 +176,20 @@ def _threshold_sigma(cal: Mapping[str, Any], after: FloatArray) -> float | None:
     return float(threshold) * typical
 
 
+#: Widest figure (in at 100 dpi) that fits the report's column without being scaled down.
+_MAX_WIDTH_IN = 10.4
+
+
+def _pose_width(n: int) -> float:
+    """Width (in) of a bar figure over ``n`` poses: wider with more poses, never wider than the page."""
+    return min(max(7.0, 0.16 * n + 2.0), _MAX_WIDTH_IN)
+
+
 def _pose_figure(
     labels: list[str], before: FloatArray, after: FloatArray, flagged: set[str], limit: float | None
 ) -> Figure:
     n = len(labels)
-    fig = Figure(figsize=(min(max(7.0, 0.16 * n + 2.0), 16.0), 4.4), layout="constrained")
+    fig = Figure(figsize=(_pose_width(n), 4.6), layout="constrained")
     ax = fig.add_subplot()
     x = np.arange(n)
     bad = np.array([s in flagged for s in labels], dtype=bool)
@@ -173,21 +202,21 @@ def _pose_figure(
         ax.axhline(limit, color="tab:red", ls=":", lw=1.3, label=f"outlier threshold ≈ {limit:.3g} σ")
     if np.any(np.concatenate([before, after]) > 0):
         ax.set_yscale("log")
-    step = max(1, math.ceil(n / 60))
-    ax.set_xticks(x[::step], labels[::step], rotation=90, fontsize=6)
+    step = max(1, math.ceil(n / 64))
+    ax.set_xticks(x[::step], labels[::step], rotation=90, fontsize=7.5)
     for tick in ax.get_xticklabels():
         if tick.get_text() in flagged:
             tick.set_color("tab:red")
     ax.set_xlabel("pose label (flagged poses in red)")
     ax.set_ylabel("RMS standardised residual (σ, log scale)")
-    ax.set_title("Residual of each pose before and after identification")
+    ax.set_title("Residual of each pose before and after identification, in units of the stated noise")
     ax.grid(True, axis="y", which="both", alpha=0.3)
-    fig.legend(loc="outside lower center", ncols=5, fontsize=7)
+    fig.legend(loc="outside lower center", ncols=3, fontsize=9)
     return fig
 
 
 def _histogram_figure(cal: Mapping[str, Any], after: FloatArray) -> Figure:
-    fig = Figure(figsize=(7.0, 3.9), layout="constrained")
+    fig = Figure(figsize=(8.0, 4.8), layout="constrained")
     ax = fig.add_subplot()
     n = after.size
     positive = after[after > 0]
@@ -213,7 +242,7 @@ def _histogram_figure(cal: Mapping[str, Any], after: FloatArray) -> Figure:
     ax.set_xlabel("RMS standardised residual of a pose after identification (σ, log scale)")
     ax.set_ylabel("number of poses")
     ax.set_title("Distribution of the pose residuals after identification")
-    ax.legend(fontsize=7, loc="best")
+    fig.legend(loc="outside lower center", ncols=2, fontsize=9)
     return fig
 
 
@@ -239,12 +268,12 @@ def correlation_matrix(covariance: Sequence[Sequence[float]] | FloatArray) -> Fl
 
 def _correlation_figure(names: list[str], corr: FloatArray) -> Figure:
     n = len(names)
-    size = min(max(5.0, 0.17 * n + 2.5), 14.0)
+    size = min(max(5.0, 0.17 * n + 2.5), 9.0)
     fig = Figure(figsize=(size + 1.2, size), layout="constrained")
     ax = fig.add_subplot()
     cmap = matplotlib.colormaps["RdBu_r"].with_extremes(bad="0.8")
     im = ax.imshow(np.ma.masked_invalid(corr), cmap=cmap, vmin=-1.0, vmax=1.0, interpolation="nearest")
-    font = max(4.0, min(8.0, 320.0 / max(n, 1)))
+    font = max(5.0, min(8.5, 330.0 / max(n, 1)))
     ax.set_xticks(np.arange(n), names, rotation=90, fontsize=font)
     ax.set_yticks(np.arange(n), names, fontsize=font)
     ax.set_xlabel("estimated parameter")
@@ -348,6 +377,299 @@ def _frame(fe: Mapping[str, Any]) -> str:
     return warn + _kv(pairs) + _parameter_table(fe.get("parameters", []))
 
 
+def _options(text: str) -> str:
+    """Escaped text with command-line options (``--outliers``) kept whole: browsers break after hyphens."""
+    return re.sub(r"(?<![\w-])(--[a-z][a-z0-9-]*)", r'<span class="opt">\1</span>', text)
+
+
+def _verdict(cal: Mapping[str, Any]) -> str:
+    """The verdict line and the list of warnings, for the top of the report."""
+    verdict = cal.get("verdict")
+    warnings = [w for w in cal.get("warnings") or [] if isinstance(w, Mapping)]
+    if isinstance(verdict, str) and verdict:
+        cls = "ok" if verdict.startswith("ok") and not warnings else "check"
+        head = f'<div class="verdict {cls}">{"✔" if cls == "ok" else "⚠"} verdict: {_e(verdict)}</div>'
+    elif warnings:
+        head = f'<div class="verdict check">⚠ {len(warnings)} warning(s)</div>'
+    else:
+        head = (
+            '<div class="verdict unknown">no verdict in this file (written by a pkmcal version without '
+            "sanity checks): read the residuals and the validation below</div>"
+        )
+    if not warnings:
+        return head
+    items = "".join(
+        f"<li><code>{_e(w.get('code', 'warning'))}</code> {_options(_e(w.get('message', '')))}</li>"
+        for w in warnings
+    )
+    return head + f'<ul class="warnings">{items}</ul>'
+
+
+def _date(cal: Mapping[str, Any]) -> tuple[str, object]:
+    """``(label, value)`` of the date row: the calibration's creation time, else the report's."""
+    created = cal.get("created")
+    if isinstance(created, str) and created:
+        return "calibration created", created
+    now = datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat()
+    return "report written", f"{now} (the calibration file records no creation time)"
+
+
+def _robot(cal: Mapping[str, Any]) -> str:
+    """Name, serial and the nominal geometry of the robot file recorded in the calibration."""
+    robot = cal.get("robot")
+    if not isinstance(robot, Mapping) or not isinstance(robot.get("geometry"), Mapping):
+        return "<p>No robot recorded in this file.</p>"
+    pairs: list[tuple[str, object]] = [(k, robot.get(k)) for k in ("name", "serial") if robot.get(k)]
+    pairs.append(("kind", robot.get("kind")))
+    for key, value in robot["geometry"].items():
+        unit = "mm, plate frame" if key == "tcp" else "mm"
+        # As written in the file, every digit: these are the nominal values the errors refer to.
+        text = ", ".join(map(str, value)) if isinstance(value, list | tuple) else str(value)
+        pairs.append((f"{key} ({unit})", text))
+    limits = robot.get("limits")
+    if isinstance(limits, Mapping):
+        pairs += [(f"{k} (limits)", v) for k, v in limits.items()]
+    out = _kv(pairs)
+    targets = robot.get("targets")
+    if isinstance(targets, Mapping) and targets:
+        rows = [
+            [name, *(map(str, p) if isinstance(p, list | tuple) else [str(p)])] for name, p in targets.items()
+        ]
+        out += "<h3>Measurement targets (plate frame, mm)</h3>" + _table(["target", "x", "y", "z"], rows)
+    return out
+
+
+def _pose_mm(cal: Mapping[str, Any], n: int) -> tuple[FloatArray, FloatArray] | None:
+    """Per-pose RMS position residuals (mm) before and after, when the file has them for the ``n`` poses."""
+    pr = cal["pose_residuals"]
+    if "after_mm" not in pr or "before_mm" not in pr:
+        return None
+    before = np.asarray(pr["before_mm"], dtype=float)
+    after = np.asarray(pr["after_mm"], dtype=float)
+    if before.shape != (n,) or after.shape != (n,):
+        raise PkmcalError(
+            f"calibration pose_residuals: {before.size} before_mm and {after.size} after_mm values for "
+            f"{n} poses"
+        )
+    return before, after
+
+
+def _pose_mm_figure(labels: list[str], before: FloatArray, after: FloatArray, flagged: set[str]) -> Figure:
+    n = len(labels)
+    fig = Figure(figsize=(_pose_width(n), 4.4), layout="constrained")
+    ax = fig.add_subplot()
+    x = np.arange(n)
+    bad = np.array([s in flagged for s in labels], dtype=bool)
+    ax.bar(x - 0.2, before, 0.4, color="0.7", label="before identification")
+    ax.bar(x[~bad] + 0.2, after[~bad], 0.4, color="tab:blue", label="after identification")
+    if bad.any():
+        ax.bar(x[bad] + 0.2, after[bad], 0.4, color="tab:red", label="after, flagged as outlier")
+    if np.any(np.concatenate([before, after]) > 0):
+        ax.set_yscale("log")
+    step = max(1, math.ceil(n / 64))
+    ax.set_xticks(x[::step], labels[::step], rotation=90, fontsize=7.5)
+    for tick in ax.get_xticklabels():
+        if tick.get_text() in flagged:
+            tick.set_color("tab:red")
+    ax.set_xlabel("pose label (flagged poses in red)")
+    ax.set_ylabel("RMS position residual (mm, log scale)")
+    ax.set_title("Position residual of each pose in millimetres (RMS over the pose's measured points)")
+    ax.grid(True, axis="y", which="both", alpha=0.3)
+    fig.legend(loc="outside lower center", ncols=3, fontsize=9)
+    return fig
+
+
+def _pose_table(
+    labels: list[str], before: FloatArray, after: FloatArray, mm: tuple[FloatArray, FloatArray] | None,
+    flagged: set[str],
+) -> str:  # fmt: skip
+    header = ["pose", "before (σ)", "after (σ)"]
+    if mm is not None:
+        header += ["before (mm)", "after (mm)"]
+    rows = []
+    for k, label in enumerate(labels):
+        row: list[object] = [label, float(before[k]), float(after[k])]
+        if mm is not None:
+            row += [float(mm[0][k]), float(mm[1][k])]
+        rows.append(row)
+    classes = ["flagged" if s in flagged else "" for s in labels]
+    return (
+        f"<details><summary>Residual of each pose ({len(labels)} poses; flagged poses shaded)</summary>"
+        f'<div class="scroll">{_table(header, rows, classes)}</div></details>'
+    )
+
+
+def _validation_points(val: Mapping[str, Any]) -> tuple[list[str], FloatArray, FloatArray] | None:
+    pp = val.get("per_point")
+    if not isinstance(pp, Mapping):
+        return None
+    achieved = np.asarray(pp.get("achieved_mm", []), dtype=float)
+    predicted = np.asarray(pp.get("predicted_mm", []), dtype=float)
+    labels = [str(s) for s in pp.get("pose", [])]
+    if achieved.ndim != 1 or achieved.shape != predicted.shape or len(labels) != achieved.size:
+        raise PkmcalError(
+            f"calibration validation.per_point: {len(labels)} poses, {achieved.size} achieved_mm and "
+            f"{predicted.size} predicted_mm values do not match"
+        )
+    return (labels, achieved, predicted) if achieved.size else None
+
+
+#: Quantiles of ``|e| / sqrt(E|e|^2)`` for an isotropic 3-D Gaussian error ``e``: chi(3) / sqrt(3).
+_CHI3_BAND = tuple(float(scipy.stats.chi.ppf(p, 3) / math.sqrt(3)) for p in (0.025, 0.975))
+
+
+def _validation_figure(val: Mapping[str, Any]) -> Figure | None:
+    """Achieved against predicted error of each held-out point, or the summary figures as bars."""
+    points = _validation_points(val)
+    if points is not None:
+        labels, achieved, predicted = points
+        fig = Figure(figsize=(7.2, 6.6), layout="constrained")
+        ax = fig.add_subplot()
+        shown = np.concatenate([predicted, achieved])
+        shown = shown[np.isfinite(shown) & (shown > 0)]
+        lo = 0.7 * float(np.min(shown)) if shown.size else 1e-3
+        hi = 1.4 * max(float(np.max(shown)) if shown.size else 1.0, float(np.max(predicted)) * _CHI3_BAND[1])
+        lo = min(lo, hi / 10)
+        line = np.array([lo, hi])
+        ax.fill_between(
+            line, line * _CHI3_BAND[0], line * _CHI3_BAND[1], color="0.9",
+            label="95 % of points if the error is Gaussian as predicted",
+        )  # fmt: skip
+        ax.plot(line, line, color="k", lw=1.0, label="achieved = predicted")
+        outside = achieved > predicted * _CHI3_BAND[1]
+        ax.scatter(predicted[~outside], achieved[~outside], s=14, color="tab:blue", label="held-out point")
+        if outside.any():
+            ax.scatter(
+                predicted[outside], achieved[outside], s=22, color="tab:red",
+                label=f"above the band ({int(outside.sum())} of {outside.size})",
+            )  # fmt: skip
+            worst = np.argsort(-(achieved / np.maximum(predicted, 1e-300)))[: min(3, int(outside.sum()))]
+            for j, k in enumerate(worst):
+                ax.annotate(
+                    f"pose {labels[k]}", (predicted[k], achieved[k]), fontsize=9, xytext=(12, -4 - 12 * j),
+                    textcoords="offset points", arrowprops={"arrowstyle": "-", "color": "0.5", "lw": 0.6},
+                )  # fmt: skip
+        ratio = val.get("ratio")
+        if isinstance(ratio, int | float):
+            ax.set_title(f"Validation on held-out poses: RMS achieved / predicted = {ratio:.3g}")
+        else:
+            ax.set_title("Validation on held-out poses")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlim(lo, hi)
+        ax.set_ylim(lo, hi)
+        ax.set_xlabel("predicted error of the point (mm): noise and model uncertainty")
+        ax.set_ylabel("achieved error of the point (mm)")
+        ax.grid(True, which="both", alpha=0.3)
+        fig.legend(loc="outside lower center", ncols=2, fontsize=9)
+        return fig
+    keys = (
+        ("achieved_rms_mm", "achieved RMS", "tab:blue"),
+        ("predicted_rms_mm", "predicted RMS", "0.45"),
+        ("floor_rms_mm", "model uncertainty (floor) RMS", "0.7"),
+    )
+    bars = [(label, float(val[k]), c) for k, label, c in keys if isinstance(val.get(k), int | float)]
+    if not bars:
+        return None
+    fig = Figure(figsize=(7.0, 2.6), layout="constrained")
+    ax = fig.add_subplot()
+    y = np.arange(len(bars))[::-1]
+    ax.barh(y, [b[1] for b in bars], color=[b[2] for b in bars])
+    ax.set_yticks(y, [b[0] for b in bars])
+    for yy, (_, v, _) in zip(y, bars, strict=True):
+        ax.annotate(f" {v:.3g} mm", (v, yy), va="center", fontsize=9)
+    ax.set_xlim(0, 1.25 * max(b[1] for b in bars))
+    ax.set_xlabel("error of a held-out measured point (mm)")
+    ax.set_title("Validation on held-out poses (summary; this file has no per-point values)")
+    ax.grid(True, axis="x", alpha=0.3)
+    return fig
+
+
+def _tcp_section(cal: Mapping[str, Any]) -> str:
+    """Figure, table and explanation of the TCP error over the workspace before and after compensation."""
+    from pkmcal.delta_calibration import calibration_from_dict
+    from pkmcal.delta_study import WORKSPACE_REPORT_POSES, calibration_workspace_error
+
+    try:
+        calib = calibration_from_dict(dict(cal))
+        ws = calibration_workspace_error(calib)
+    except PkmcalError as exc:
+        return f"<p>Cannot compute the TCP error over the workspace from this file: {_e(exc)}</p>"
+    before, after = ws.before_mm, ws.after_sd_mm
+    fig = Figure(figsize=(10.4, 4.4), layout="constrained")
+    axes = fig.subplots(1, 3, width_ratios=(1.0, 1.0, 1.15))
+    for ax, err, name, label in (
+        (axes[0], before, "before compensation", "TCP error (mm)"),
+        (axes[1], after, "after compensation, predicted 1 σ", "predicted 1 σ TCP error (mm)"),
+    ):
+        sc = ax.scatter(ws.targets[:, 0], ws.targets[:, 1], c=err, s=10, cmap="viridis", vmin=0.0)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_title(
+            f"{name}, from above\nmax {np.max(err):.3g} mm, RMS {np.sqrt(np.mean(err**2)):.3g} mm",
+            fontsize=10,
+        )
+        fig.colorbar(sc, ax=ax, label=label, shrink=0.85, location="bottom")
+    ax = axes[2]
+    for err, name, color in ((before, "before", "tab:red"), (after, "after (predicted 1 σ)", "tab:green")):
+        e = np.sort(np.maximum(err, 1e-6))
+        ax.step(e, np.arange(1, e.size + 1) / e.size, where="post", color=color, lw=2.0, label=name)
+    ax.set_xscale("log")
+    ax.set_xlabel("TCP error x (mm, log scale)")
+    ax.set_ylabel("fraction of targets with error ≤ x")
+    ax.set_title("Both on one scale", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.22), fontsize=9)
+    rows = [
+        ["before compensation", float(np.sqrt(np.mean(before**2))), float(np.max(before))],
+        ["after compensation (predicted 1 σ)", float(np.sqrt(np.mean(after**2))), float(np.max(after))],
+    ]
+    text = (
+        f"<p>{WORKSPACE_REPORT_POSES} targets spread over the workspace (joints uniform in −45…30 deg, "
+        "within the robot's joint limits if it has them, away from singularities; the same targets in every "
+        "report) "
+        "with the tool of the robot file. "
+        "<b>Before</b>: the distance between each target and where the robot, as this calibration "
+        "identified it, puts its TCP when driven with the nominal joints of the target (no compensation). "
+        "<b>After</b>: the predicted 1 σ error left after compensation (RMS of the error's length), from the "
+        "covariance of the estimated parameters at the stated noise; it is the part the uncertainty of the "
+        "identification leaves, not a measurement.</p>"
+    )
+    caveats = []
+    sigma0 = cal.get("sigma0")
+    if isinstance(sigma0, int | float) and math.isfinite(sigma0) and sigma0 > 1.5:
+        caveats.append(
+            f"σ0 = {sigma0:.3g}: the residuals are larger than the stated noise, so the a-posteriori "
+            f"prediction is about {sigma0:.3g} times the one shown"
+        )
+    if cal.get("model") == "simplified":
+        caveats.append(
+            "the classical virtual-rod model cannot represent every error of a real Delta: what it cannot "
+            "represent remains after compensation and is not in this prediction"
+        )
+    if cal.get("method") == "first-order":
+        caveats.append(
+            "first-order identification: its linearisation error adds to this prediction "
+            "(the nonlinear method removes it)"
+        )
+    fe = cal.get("frame_estimate")
+    if isinstance(fe, Mapping) and fe.get("not_separable"):
+        caveats.append(
+            "the base frame is not fully determined by these data (see the frame estimate): targets given in "
+            "the base frame can be off by more than shown"
+        )
+    if not ws.compensated:
+        caveats.append(
+            "the calibration refused to compensate these targets: the prediction is at nominal joints"
+        )
+    out = text + _img(fig, "TCP error over the workspace before and after compensation")
+    out += _table(["TCP error over the workspace", "RMS (mm)", "max (mm)"], rows)
+    if caveats:
+        out += '<p class="note">Caveats: ' + "; ".join(_e(c) for c in caveats) + ".</p>"
+    return out
+
+
 def render_report(calibration: Mapping[str, Any], *, title: str | None = None) -> str:
     """The HTML report of a calibration, as one self-contained document.
 
@@ -374,7 +696,11 @@ def render_report(calibration: Mapping[str, Any], *, title: str | None = None) -
     title = title or f"pkmcal calibration report: {cal['model']} model, {cal['method']}"
     sigma = cal["sigma"]
     command = cal.get("command")
-    header: list[tuple[str, object]] = [
+    robot_entry = cal.get("robot")
+    robot: Mapping[str, Any] = robot_entry if isinstance(robot_entry, Mapping) else {}
+    header: list[tuple[str, object]] = [_date(cal)]
+    header += [(f"robot {k}", robot.get(k)) for k in ("name", "serial") if robot.get(k)]
+    header += [
         (k.replace("_", " "), cal.get(k)) for k in ("model", "method", "measured", "position_only", "frame")
     ]
     header += [
@@ -386,24 +712,45 @@ def render_report(calibration: Mapping[str, Any], *, title: str | None = None) -
         ("command", _Html(f"<code>{_e(shlex.join(command))}</code>") if command else None),
     ]
     labels, before, after = _pose_residuals(cal)
+    mm = _pose_mm(cal, len(labels))
+    val = cal.get("validation")
+    if isinstance(val, Mapping):
+        _validation_points(val)  # a broken file fails before any figure is drawn
     flagged = {str(p["pose"]) for p in (cal.get("outliers") or {}).get("poses", [])}
-    parts = [f"<h1>{_e(title)}</h1>"]
+    parts = [f"<h1>{_e(title)}</h1>", _verdict(cal)]
     fe = cal.get("frame_estimate")
     if fe and fe.get("warning"):
         parts.append(f'<div class="warning">⚠ frame estimate: {_e(fe["warning"])}</div>')
-    parts += ["<h2>Summary</h2>", _kv(header), "<h2>Residuals</h2>", _residual_section(cal["residuals"])]
+    parts += ["<h2>Summary</h2>", _kv(header), "<h2>Robot: nominal geometry</h2>", _robot(cal)]
+    parts += ["<h2>Residuals</h2>", _residual_section(cal["residuals"])]
     if labels:
         limit = _threshold_sigma(cal, after)
+        if mm is not None:
+            parts.append(
+                _img(_pose_mm_figure(labels, mm[0], mm[1], flagged), "position residual of each pose (mm)")
+            )
+        else:
+            parts.append(
+                '<p class="note">This file has no per-pose residuals in millimetres; in σ units:</p>'
+            )
         parts.append(_img(_pose_figure(labels, before, after, flagged, limit), "residual of each pose"))
         parts.append(_img(_histogram_figure(cal, after), "histogram of the pose residuals"))
+        parts.append(_pose_table(labels, before, after, mm, flagged))
     else:
         parts.append("<p>No per-pose residuals in this file.</p>")
     parts += [
         "<h2>Flagged poses</h2>",
         _outliers(cal),
         "<h2>Validation</h2>",
-        _validation(cal.get("validation")),
+        _validation(val),
     ]
+    vfig = _validation_figure(val) if val and val.get("kind") != "none" and "skipped" not in val else None
+    if vfig is not None:
+        if _validation_points(val or {}) is None:
+            parts.append('<p class="note">This file has no per-point validation values: the figure shows '
+                         "the summary.</p>")  # fmt: skip
+        parts.append(_img(vfig, "validation: achieved against predicted error"))
+    parts += ["<h2>TCP error over the workspace</h2>", _tcp_section(cal)]
     parts += ["<h2>Parameters</h2>", _parameter_table(cal["parameters"])]
     parts += ["<h2>Identifiability</h2>", _identifiability(cal), "<h2>Correlation of the estimates</h2>"]
     cov = cal["covariance"]
