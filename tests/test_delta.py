@@ -451,7 +451,8 @@ def test_bad_inputs_raise() -> None:
         forward_complete(np.zeros(3), GEOM)
     with pytest.raises(PkmcalError, match=r"TCP targets x must have shape \(N, 3\)"):
         inverse_complete(np.zeros((2, 2)), GEOM)
-    with pytest.raises(PkmcalError, match=r"non-finite values \(pose 1\)"):
+    # poses are numbered from 1 in messages: the second row is pose 2
+    with pytest.raises(PkmcalError, match=r"non-finite values \(pose 2\)"):
         forward_complete([[0.0, 0.0, 0.0], [0.0, np.nan, 0.0]], GEOM)
     with pytest.raises(PkmcalError, match="non-finite"):
         inverse_complete([[0.0, 0.0, np.inf]], GEOM)
