@@ -1,9 +1,13 @@
 """Generic first-order compensation, eqs. (29)-(33), exercised on the planar mechanism."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from pkmcal import PkmcalError, compensate_approximate, predicted_pose_error
+from pkmcal import PkmcalError, compensate_approximate, delta, predicted_pose_error
+from pkmcal.delta_calibration import random_errors, workspace_joints
+from pkmcal.delta_simplified import DeltaGeometry
 from pkmcal.planar import (
     TABLE2_ERRORS,
     PlanarGeometry,
@@ -52,3 +56,28 @@ def test_wrong_shapes_are_errors() -> None:
         compensate_approximate(PlanarModel(NOMINAL, 0.0), X_T, np.zeros(9))
     with pytest.raises(PkmcalError, match="dk"):
         compensate_approximate(PlanarModel(NOMINAL, 0.0), X_T[:, None], np.zeros(8))
+
+
+@pytest.mark.parametrize("tool", [(0.0, 0.0, -100.0), (30.0, -20.0, -400.0)])
+def test_delta_remaining_error_is_second_order_in_the_errors(tool: tuple[float, float, float]) -> None:
+    """The Delta as the planar mechanism above: compensating with the true errors by the paper's first-order
+    relationship (eqs. 29-33) leaves the linearisation error, which shrinks as the square of the errors.
+
+    Error sizes 0.4, 0.2, 0.1, 0.05 mm (and 0.04 ... 0.005 deg): each halving must divide the RMS remaining
+    error by 4 (measured 4.003-4.020; within 3 %: the next term of the expansion, relative size ~ dk / L,
+    is below 1 %). A first-order error would divide by 2, a second-order exact one by 8."""
+    g = replace(DeltaGeometry(), tcp=tool)
+    rng = np.random.default_rng(41)
+    dk0 = random_errors(delta.COMPLETE_LAYOUT, 0.4, 0.04, rng)
+    x = delta.forward_complete(workspace_joints(g, 200, rng), g).tcp
+    model = delta.DeltaModel(g)
+    remaining = []
+    for scale in (1.0, 0.5, 0.25, 0.125):
+        dk = scale * dk0
+        q = compensate_approximate(model, x, dk)
+        none = np.linalg.norm(delta.forward_complete(delta.inverse_complete(x, g).q, g, dk).tcp - x, axis=1)
+        err = np.linalg.norm(delta.forward_complete(q, g, dk).tcp - x, axis=1)
+        assert np.sqrt(np.mean(err**2)) < 0.05 * np.sqrt(np.mean(none**2))
+        remaining.append(np.sqrt(np.mean(err**2)))
+    ratios = np.array(remaining[:-1]) / np.array(remaining[1:])
+    np.testing.assert_allclose(ratios, 4.0, rtol=0.03)
