@@ -194,7 +194,10 @@ def test_frame_estimate_warning_is_prominent_and_escaped(calibration: dict[str, 
         "parameters": [{"name": "frame_tz", "value": 3.5, "std": None, "unit": "mm", "identifiable": False}],
     }
     text = render_report(calibration | {"frame_estimate": frame})
-    assert text.count('<div class="warning">') == 2  # at the top and in the section
+    top = text[: text.index("<h2>Summary</h2>")]
+    assert top.count('<div class="warning">⚠ frame estimate: frame_tz &lt;cannot&gt;') == 1
+    assert section(text, "Frame estimate").count('<div class="warning">') == 1
+    assert "the base frame is not fully determined" in section(text, "TCP error over the workspace")
     assert "frame_tz &lt;cannot&gt; be separated" in text
     assert "<h2>Frame estimate</h2>" in text
     assert "1, 2, 3.5" in row_of(text, "base from tracker translation (mm)")
@@ -340,6 +343,18 @@ def test_tcp_error_over_the_workspace(measurements: Any, truth: Any) -> None:
     table = section(text, "TCP error over the workspace")
     assert f">{np.sqrt(np.mean(ws.before_mm**2)):.4g}<" in row_of(table, "before compensation")
     assert f">{np.max(ws.after_sd_mm):.4g}<" in row_of(table, "after compensation (predicted 1 σ)")
+    assert cal.info["sigma0"] < 1.5 and '<div class="warning">' not in table
+
+
+def test_tcp_prediction_is_flagged_when_the_fit_does_not_match_the_noise(
+    calibration: dict[str, Any], report: str
+) -> None:
+    """Kept outliers: sigma0 and the validation ratio are far above 1, so the covariance is too optimistic."""
+    assert calibration["sigma0"] > 3
+    table = section(report, "TCP error over the workspace")
+    assert '<div class="warning">⚠ The prediction after compensation holds only' in table
+    assert f"σ0 = {calibration['sigma0']:.3g}" in table
+    assert f"predicted {calibration['validation']['ratio']:.3g} times worse" in table
 
 
 def test_classical_calibration_says_what_its_prediction_leaves_out(measurements: Any) -> None:

@@ -585,6 +585,11 @@ def _validation_figure(val: Mapping[str, Any]) -> Figure | None:
     return fig
 
 
+#: Above this, sigma0 or the validation ratio says the fit does not match the stated noise (the covariance,
+#: hence the predicted TCP error after compensation, is then too optimistic).
+_CONSISTENT_MAX = 1.5
+
+
 def _tcp_section(cal: Mapping[str, Any]) -> str:
     """Figure, table and explanation of the TCP error over the workspace before and after compensation."""
     from pkmcal.delta_calibration import calibration_from_dict
@@ -637,12 +642,14 @@ def _tcp_section(cal: Mapping[str, Any]) -> str:
         "identification leaves, not a measurement.</p>"
     )
     caveats = []
+    inconsistent = []
     sigma0 = cal.get("sigma0")
-    if isinstance(sigma0, int | float) and math.isfinite(sigma0) and sigma0 > 1.5:
-        caveats.append(
-            f"σ0 = {sigma0:.3g}: the residuals are larger than the stated noise, so the a-posteriori "
-            f"prediction is about {sigma0:.3g} times the one shown"
-        )
+    if isinstance(sigma0, int | float) and math.isfinite(sigma0) and sigma0 > _CONSISTENT_MAX:
+        inconsistent.append(f"σ0 = {sigma0:.3g} (the residuals are {sigma0:.3g} times the stated noise)")
+    val = cal.get("validation") or {}
+    ratio = val.get("ratio") if isinstance(val, Mapping) else None
+    if isinstance(ratio, int | float) and math.isfinite(ratio) and ratio > _CONSISTENT_MAX:
+        inconsistent.append(f"held-out poses are predicted {ratio:.3g} times worse than promised")
     if cal.get("model") == "simplified":
         caveats.append(
             "the classical virtual-rod model cannot represent every error of a real Delta: what it cannot "
@@ -663,7 +670,15 @@ def _tcp_section(cal: Mapping[str, Any]) -> str:
         caveats.append(
             "the calibration refused to compensate these targets: the prediction is at nominal joints"
         )
-    out = text + _img(fig, "TCP error over the workspace before and after compensation")
+    out = text
+    if inconsistent:
+        out += (
+            '<div class="warning">⚠ The prediction after compensation holds only for a fit consistent with '
+            f"the stated noise, and this one is not: {_e('; '.join(inconsistent))}. Expect a larger error "
+            "after compensation than shown, possibly by more than these factors; resolve the warnings at the "
+            "top first.</div>"
+        )
+    out += _img(fig, "TCP error over the workspace before and after compensation")
     out += _table(["TCP error over the workspace", "RMS (mm)", "max (mm)"], rows)
     if caveats:
         out += '<p class="note">Caveats: ' + "; ".join(_e(c) for c in caveats) + ".</p>"
