@@ -25,6 +25,7 @@ import matplotlib
 import numpy as np
 import scipy.stats
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from pkmcal.errors import PkmcalError
 from pkmcal.files import write_with
@@ -558,6 +559,12 @@ def _validation_figure(val: Mapping[str, Any]) -> Figure | None:
         ax.set_yscale("log")
         ax.set_xlim(lo, hi)
         ax.set_ylim(lo, hi)
+        for axis in (ax.xaxis, ax.yaxis):
+            # Labels at 1, 2 and 5 per decade only: the default labels the minor ticks of a short log range,
+            # and they overlap.
+            axis.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+            axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            axis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("predicted error of the point (mm): noise and model uncertainty")
         ax.set_ylabel("achieved error of the point (mm)")
         ax.grid(True, which="both", alpha=0.3)
