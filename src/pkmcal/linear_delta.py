@@ -41,7 +41,7 @@ firmware holds is :mod:`pkmcal.linear_delta_classical`.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -353,10 +353,39 @@ class VirtualColumns:
         q: FloatArray = (lam - self.offset) / (1.0 + self.scale)
         return q
 
+    def inverse_jacobian(self, q: FloatArray) -> FloatArray:
+        """Inverse Jacobian ``dq = J^m dx`` at joints ``q`` (N, 3), shape (N, 3, 3).
+
+        Row ``i`` is ``n_i^T / ((1 + s_i) n_i . w_i)`` with ``n_i = O_p - M_i`` the virtual rod of tower
+        ``i`` (eq. 32 with virtual rods; the nozzle moves with the effector centre, which does not rotate).
+
+        Raises
+        ------
+        PkmcalError
+            At a serial singularity, a rod orthogonal to its carriage's motion
+            (``|n_i . w_i| <= SERIAL_TOL L_i``), naming the pose and the tower.
+        """
+        _, n = self.forward(q)
+        nw = np.einsum("nij,ij->ni", n, self.w)
+        bad = np.abs(nw) <= SERIAL_TOL * self.lengths
+        if np.any(bad):
+            k, i = (int(m) for m in np.argwhere(bad)[0])
+            raise pose_error(
+                f"serial singularity at {{pose}} (q = {_mm(q[k])} mm): the rods of tower {'ABC'[i]} are "
+                "orthogonal to its carriage's motion",
+                k,
+                q.shape[0],
+            )
+        out: FloatArray = n / (nw * (1.0 + self.scale))[:, :, None]
+        return out
+
 
 #: Relative tolerances of the trilateration: degenerate carriages, tangent spheres.
 DEGENERATE_TOL = 1e-6
 TANGENT_TOL = 1e-7
+#: ``|n_i . w_i| / L_i`` at or below which a rod is orthogonal to its carriage's motion (a horizontal rod:
+#: serial singularity).
+SERIAL_TOL = 1e-7
 
 
 def _mm(q: FloatArray) -> str:
@@ -750,3 +779,145 @@ def rod_closure(
     B = rodplate.plate_points(pose.tcp, pose.R, p.b, p.tool)
     out: FloatArray = np.linalg.norm(B - A, axis=-1) - p.lengths
     return out
+
+
+# --------------------------------------------------------------------------------------------------------
+# The nominal (perfect printer) model, batched for compensation, and well-spread poses.
+# --------------------------------------------------------------------------------------------------------
+
+
+def inverse_nominal(x: ArrayLike, geometry: LinearDeltaGeometry) -> FloatArray:
+    """Nominal inverse (eq. 29) in closed form, vectorised: nozzle targets (N, 3) to joints (N, 3) (mm).
+
+    The firmware's formula: ``q_i = (z - t_z) + sqrt(L^2 - (x - t_x - X_i)^2 - (y - t_y - Y_i)^2)`` with
+    ``(X_i, Y_i) = (R - r) (cos theta_i, sin theta_i)``. Equal to the complete model's inverse at ``dk = 0``
+    (a perfect printer's effector never rotates). One pass of a few array operations per tower: this is
+    the compensation's hot path.
+
+    Raises
+    ------
+    PkmcalError
+        For a non-finite target, or a target out of reach of a tower (naming the target and the tower).
+    """
+    g = _check_geometry(geometry)
+    xa = as_points(x, "nozzle targets x")
+    p = xa.T - g.tool[:, None]  # (3, N), contiguous rows: nozzle to effector centre
+    L2 = g.rod_length**2
+    out = np.empty((3, xa.shape[0]))
+    dx = np.empty(xa.shape[0])
+    for i, th in enumerate(TOWER_ANGLES):
+        r2 = out[i]
+        np.subtract(p[0], g.delta_radius * np.cos(th), out=dx)
+        np.multiply(dx, dx, out=r2)
+        np.subtract(p[1], g.delta_radius * np.sin(th), out=dx)
+        np.multiply(dx, dx, out=dx)
+        r2 += dx
+        np.subtract(L2, r2, out=r2)
+        if r2.min(initial=np.inf) < 0:
+            # The general kernel words the error (target, tower, distance).
+            virtual_columns(g).inverse(xa)
+        np.sqrt(r2, out=r2)
+        r2 += p[2]
+    q: FloatArray = out.T
+    return q
+
+
+def inverse_jacobian_nominal(q: ArrayLike, geometry: LinearDeltaGeometry) -> FloatArray:
+    """Nominal inverse Jacobian ``J_S^m``, ``dq = J_S^m dx`` (eq. 32), shape (N, 3, 3) (mm/mm).
+
+    Row ``i`` is ``n_i^T / n_{i,z}`` with ``n_i`` the virtual rod of tower ``i`` (from its carriage to the
+    effector centre).
+    """
+    qa = as_points(q, "joints q")
+    return virtual_columns(_check_geometry(geometry)).inverse_jacobian(qa)
+
+
+#: Condition number of the nominal ``J_X`` above which :func:`workspace_joints` draws a pose again.
+WORKSPACE_COND_MAX = 1e3
+
+
+def workspace_targets(
+    geometry: LinearDeltaGeometry, n: int, rng: np.random.Generator, *, height: float | None = None
+) -> FloatArray:
+    """``n`` nozzle targets uniform in the print cylinder, shape (n, 3) (mm).
+
+    The disc of radius ``print_radius`` on the bed, from ``z = 0`` up to ``height`` (default
+    ``print_radius``).
+    """
+    g = _check_geometry(geometry)
+    if n < 1:
+        raise PkmcalError(f"number of poses must be >= 1, got {n}")
+    top = g.print_radius if height is None else float(height)
+    if not np.isfinite(top) or top <= 0:
+        raise PkmcalError(f"height must be a positive length in mm, got {height!r}")
+    rad = g.print_radius * np.sqrt(rng.uniform(0.0, 1.0, n))
+    ang = rng.uniform(0.0, 2.0 * np.pi, n)
+    return np.stack([rad * np.cos(ang), rad * np.sin(ang), rng.uniform(0.0, top, n)], axis=-1)
+
+
+def workspace_joints(
+    geometry: LinearDeltaGeometry, n: int, rng: np.random.Generator, *, height: float | None = None
+) -> FloatArray:
+    """``n`` well-conditioned joint configurations (mm), shape (n, 3): the nominal inverse of
+    :func:`workspace_targets` (condition number of the nominal rod equations at most
+    :data:`WORKSPACE_COND_MAX`; the print cylinder of a sound geometry is far from that).
+    """
+    g = _check_geometry(geometry)
+    out = np.empty((0, 3))
+    for _ in range(100):
+        x = workspace_targets(g, 2 * (n - out.shape[0]) + 8, rng, height=height)
+        q = inverse_nominal(x, g)
+        p = parts(g)
+        A, _ = rod_ends(q, p)
+        B = rodplate.plate_points(x, np.broadcast_to(np.eye(3), (x.shape[0], 3, 3)), p.b, p.tool)
+        cond = np.linalg.cond(rodplate.pose_jacobian(A, B, x))
+        out = np.concatenate([out, q[cond <= WORKSPACE_COND_MAX]])[:n]
+        if out.shape[0] == n:
+            return out
+    raise PkmcalError(f"could not find {n} well-conditioned poses in the print cylinder of this geometry")
+
+
+@dataclass(frozen=True)
+class LinearDeltaModel:
+    """The linear Delta with a fixed nominal geometry (and nozzle), for generic compensation.
+
+    Implements :class:`pkmcal.compensation.CompensableModel`: ``n_op = n_q = 3``, ``n_X = 6``, the 54
+    complete errors.
+    """
+
+    geometry: LinearDeltaGeometry
+
+    def with_tool(self, tcp: ArrayLike) -> LinearDeltaModel:
+        """The same printer with another nozzle ``tcp`` (effector frame, mm)."""
+        t = np.asarray(tcp, dtype=float)
+        return LinearDeltaModel(replace(self.geometry, tcp=(float(t[0]), float(t[1]), float(t[2]))))
+
+    @property
+    def layout(self) -> ParameterLayout:
+        """The 54 complete errors."""
+        return COMPLETE_LAYOUT
+
+    @property
+    def operational_rows(self) -> tuple[int, ...]:
+        """The nozzle position rows of ``dX``."""
+        return POSITION_ROWS
+
+    def inverse_simplified(self, x: FloatArray) -> FloatArray:
+        """:func:`inverse_nominal`, ``(N, 3) -> (N, 3)``."""
+        return inverse_nominal(x, self.geometry)
+
+    def inverse_jacobian_simplified(self, q: FloatArray) -> FloatArray:
+        """:func:`inverse_jacobian_nominal`, ``(N, 3, 3)``."""
+        return inverse_jacobian_nominal(q, self.geometry)
+
+    def sensitivity_complete(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
+        """``S_C`` at the nominal geometry (plus ``dk``) and this nozzle, ``(N, 6, 54)``."""
+        return sensitivity_complete(q, self.geometry, dk)
+
+    def forward_operational(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
+        """Nozzle of the complete model with errors ``dk``, ``(N, 3) -> (N, 3)``."""
+        return forward_pose(q, self.geometry, dk).tcp
+
+    def inverse_complete(self, x: FloatArray, dk: FloatArray, q_start: FloatArray) -> FloatArray:
+        """Exact inverse of the model with errors ``dk`` from ``q_start``, ``(N, 3) -> (N, 3)``."""
+        return inverse_joints(x, self.geometry, dk, q_start=q_start).q
