@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from pkmcal import (
     ParameterLayout,
@@ -93,7 +94,7 @@ def test_standard_deviations_match_monte_carlo() -> None:
     sig = np.tile(SIGMA, Q.size)
     clean = SG @ TABLE2_ERRORS
     draws = 400
-    est = []
+    est, sigma0 = [], []
     for _ in range(draws):
         res = identify_linear(
             SG,
@@ -104,11 +105,19 @@ def test_standard_deviations_match_monte_carlo() -> None:
             priority=PAPER_BASE_PRIORITY,
         )
         est.append(res.base_values)
+        sigma0.append(res.sigma0)
     spread = np.std(np.array(est), axis=0, ddof=1)
     # Sampling error of a standard deviation from n draws is about 1/sqrt(2n) = 3.5 %; allow 4 of them.
     np.testing.assert_allclose(spread, res.base_std, rtol=4 / np.sqrt(2 * draws))
-    # And sigma0 comes out near 1 when the noise is what we said.
-    assert 0.6 < res.sigma0 < 1.4
+    # And sigma0 comes out near 1 when the noise is what we said: sigma0^2 dof is chi-square with
+    # dof = 57 - 6 = 51 degrees of freedom, so pooled over the draws sum(sigma0^2) dof is chi-square with
+    # 400 x 51 = 20400; its 1e-4 window (5e-5 each side) is [0.981, 1.019] for the pooled sigma0, which a
+    # 25 % (or a 5 %) weighting error cannot pass. (One draw alone, 51 dof, allows [0.64, 1.40].)
+    dof = sig.size - res.identifiability.rank
+    assert dof == 51
+    lo, hi = np.sqrt(scipy.stats.chi2.ppf([5e-5, 1 - 5e-5], draws * dof) / (draws * dof))
+    assert hi < 1.05
+    assert lo < np.sqrt(np.mean(np.square(sigma0))) < hi
 
 
 def test_too_few_measurements_is_an_error() -> None:

@@ -5,6 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import scipy.optimize
+import scipy.stats
 
 from pkmcal import PkmcalError, compensate_exact, delta, identify
 from pkmcal.delta_calibration import random_errors, simulate_measurements, workspace_joints
@@ -40,7 +41,14 @@ def test_planar_nonlinear_reaches_the_floor_where_the_paper_does_not(paper_case:
         assert ev["nonlinear"]["max_abs_mm"] < 0.2 * ev["improved"]["max_abs_mm"]
     conv = paper_case["nonlinear_identification"]["convergence"]
     assert 1 <= conv["status"] <= 4 and conv["evaluations"] > 1
-    assert 0.7 < paper_case["nonlinear_identification"]["sigma0"] < 1.3
+    # sigma0^2 dof is chi-square with dof = 57 rows - 7 free parameters = 50: the 1e-4 window (5e-5 each
+    # side) is [0.634, 1.404]. One fit of 57 rows cannot see a 25 % weighting error; the pooled sigma0 of
+    # many draws does (tests/test_identification.py, tests/test_statistics.py).
+    dof = (
+        3 * paper_case["configurations"]["identification"] - paper_case["nonlinear_identification"]["n_free"]
+    )
+    lo, hi = np.sqrt(scipy.stats.chi2.ppf([5e-5, 1 - 5e-5], dof) / dof)
+    assert lo < paper_case["nonlinear_identification"]["sigma0"] < hi
 
 
 def test_planar_noiseless_round_trip_is_exact() -> None:
@@ -80,14 +88,22 @@ def test_linear_base_is_not_the_right_parameterisation_for_the_exact_model() -> 
 
 
 def test_predicted_floor_matches_monte_carlo() -> None:
-    draws = 60
+    draws = 100
     for h in (0.0, 200.0):
         errors, floor = monte_carlo_floor(PlanarStudyConfig(), draws, h)
-        ratio = errors.std(axis=0, ddof=1) / floor
-        # The standard deviation of a std estimate from n draws is about 1/sqrt(2n) (9 % for 60 draws).
-        se = 1.0 / np.sqrt(2 * draws)
-        assert abs(np.mean(ratio) - 1.0) < 3 * se
-        assert np.all(np.abs(ratio - 1.0) < 5 * se)
+        # Per draw d, t_d = mean over the targets of (e_dk - mean_k)^2 / floor_k^2 (times n / (n - 1)) has
+        # mean 1 when the floor is right. The targets are strongly correlated (the errors come from 6
+        # identified parameters), so t_d varies much more than a mean of independent terms would: its
+        # standard error is taken from the draws themselves, s_t / sqrt(n) (s_t measured 0.9-1.0), and the
+        # window is 3.89 of them (1e-4 two-sided). With 100 draws that is about +-0.38 on t: a floor wrong
+        # by 30 % (t = 0.59 or 1.69) fails. (60 draws, +-0.47, let a 35 % error pass; a 20 % one needs ~300
+        # draws here, 40 s: tests/test_statistics.py checks tcp_standard_deviation itself to 10 % with
+        # 200 linear draws.)
+        n = errors.shape[0]
+        t = np.mean(((errors - errors.mean(axis=0)) / floor) ** 2, axis=1) * n / (n - 1)
+        se = t.std(ddof=1) / np.sqrt(n)
+        assert abs(t.mean() - 1.0) < scipy.stats.norm.isf(5e-5) * se
+        assert scipy.stats.norm.isf(5e-5) * se < 1 - 1 / 1.3**2
 
 
 def test_exact_compensation_reaches_the_target_on_the_identified_model() -> None:
