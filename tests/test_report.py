@@ -197,7 +197,9 @@ def test_frame_estimate_warning_is_prominent_and_escaped(calibration: dict[str, 
     top = text[: text.index("<h2>Summary</h2>")]
     assert top.count('<div class="warning">⚠ frame estimate: frame_tz &lt;cannot&gt;') == 1
     assert section(text, "Frame estimate").count('<div class="warning">') == 1
-    assert "the base frame is not fully determined" in section(text, "TCP error over the workspace")
+    assert '<div class="warning">⚠ The base frame is not fully determined' in section(
+        text, "TCP error over the workspace"
+    )
     assert "frame_tz &lt;cannot&gt; be separated" in text
     assert "<h2>Frame estimate</h2>" in text
     assert "1, 2, 3.5" in row_of(text, "base from tracker translation (mm)")

@@ -667,12 +667,6 @@ def _tcp_section(cal: Mapping[str, Any]) -> str:
             "first-order identification: its linearisation error adds to this prediction "
             "(the nonlinear method removes it)"
         )
-    fe = cal.get("frame_estimate")
-    if isinstance(fe, Mapping) and fe.get("not_separable"):
-        caveats.append(
-            "the base frame is not fully determined by these data (see the frame estimate): targets given in "
-            "the base frame can be off by more than shown"
-        )
     if not ws.compensated:
         caveats.append(
             "the calibration refused to compensate these targets: the prediction is at nominal joints"
@@ -684,6 +678,14 @@ def _tcp_section(cal: Mapping[str, Any]) -> str:
             f"the stated noise, and this one is not: {_e('; '.join(inconsistent))}. Expect a larger error "
             "after compensation than shown, possibly by more than these factors; resolve the warnings at the "
             "top first.</div>"
+        )
+    fe = cal.get("frame_estimate")
+    if isinstance(fe, Mapping) and fe.get("not_separable"):
+        out += (
+            '<div class="warning">⚠ The base frame is not fully determined by these data (see the frame '
+            "estimate): the identified geometry absorbs part of the tracker frame, so targets given in the "
+            "base frame can be off by millimetres, far more than shown here; give a registration "
+            f"({_options('--registration')}) to compensate in the base frame.</div>"
         )
     out += _img(fig, "TCP error over the workspace before and after compensation")
     out += _table(["TCP error over the workspace", "RMS (mm)", "max (mm)"], rows)
