@@ -7,6 +7,7 @@ Pure computation (no files): :mod:`pkmcal.cli` reads and writes. A :class:`Calib
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -18,7 +19,7 @@ from pkmcal.delta_simplified import CLASSICAL_LAYOUT, DeltaGeometry
 from pkmcal.errors import PkmcalError
 from pkmcal.identification import LinearIdentification
 from pkmcal.measurements import Measurements
-from pkmcal.params import FloatArray, ParameterLayout
+from pkmcal.params import FloatArray, ParameterLayout, as_points
 from pkmcal.rotations import rotation_matrix, rotation_vector
 
 Model = Literal["complete", "simplified"]
@@ -33,6 +34,9 @@ WORKSPACE_COND_MAX = 10.0
 DEFAULT_SIGMA_MM = 0.01
 DEFAULT_SIGMA_DEG = 0.002
 
+
+#: The fields of the nominal geometry a calibration belongs to (the tool may change).
+ROBOT_FIELDS = ("base_radius", "arm_length", "rod_length", "platform_radius", "rod_spacing")
 
 Method = Literal["first-order", "nonlinear"]
 METHODS: tuple[Method, ...] = ("first-order", "nonlinear")
@@ -49,12 +53,23 @@ def layout_of(model: Model) -> ParameterLayout:
     raise PkmcalError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
 
 
-def workspace_joints(geometry: DeltaGeometry, n: int, rng: np.random.Generator) -> FloatArray:
+def workspace_joints(
+    geometry: DeltaGeometry,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    progress: Callable[[float], None] | None = None,
+) -> FloatArray:
     """``n`` joint configurations spread over the workspace, shape (n, 3) (rad).
 
     Joints are drawn uniformly in :data:`WORKSPACE_Q_DEG` for each arm; configurations where the simplified
     model has no solution or its Jacobian has a condition number above :data:`WORKSPACE_COND_MAX` (near a
-    singularity) are drawn again.
+    singularity) are drawn again. Batched: the Jacobians and condition numbers of a whole draw at once.
+
+    Parameters
+    ----------
+    progress : callable, optional
+        Called with the fraction of the ``n`` configurations found so far, in [0, 1].
     """
     if n < 1:
         raise PkmcalError(f"number of poses must be >= 1, got {n}")
@@ -62,19 +77,40 @@ def workspace_joints(geometry: DeltaGeometry, n: int, rng: np.random.Generator) 
     out = np.empty((0, 3))
     for _ in range(100):
         q = rng.uniform(lo, hi, size=(2 * (n - out.shape[0]) + 8, 3))
-        ok = np.ones(q.shape[0], dtype=bool)
-        for k in range(q.shape[0]):
-            try:
-                J = delta_simplified.jacobian_simplified(q[k : k + 1], geometry)
-                ok[k] = np.linalg.cond(J[0]) < WORKSPACE_COND_MAX
-            except PkmcalError:
-                ok[k] = False
+        ok = np.zeros(q.shape[0], dtype=bool)
+        for a in range(0, q.shape[0], WORKSPACE_BLOCK):
+            _mark_well_conditioned(q, geometry, a, min(q.shape[0], a + WORKSPACE_BLOCK), ok)
+            if progress is not None:
+                progress(min(1.0, (out.shape[0] + int(np.count_nonzero(ok))) / n))
         out = np.concatenate([out, q[ok]])[:n]
         if out.shape[0] == n:
             return out
     raise PkmcalError(
         f"could not find {n} well-conditioned poses in q = {WORKSPACE_Q_DEG} deg for this geometry"
     )
+
+
+#: Configurations per batch in :func:`workspace_joints`.
+WORKSPACE_BLOCK = 8192
+
+
+def _mark_well_conditioned(q: FloatArray, geometry: DeltaGeometry, a: int, b: int, ok: np.ndarray) -> None:
+    """Set ``ok[a:b]`` for the configurations where the simplified model is solvable and well conditioned.
+
+    The batched Jacobian raises for a whole batch when one configuration fails: then the batch is split
+    in two, down to that configuration, so a few failures cost a few extra batches.
+    """
+    try:
+        J = delta_simplified.jacobian_simplified(q[a:b], geometry)
+    except PkmcalError:
+        if b - a == 1:
+            ok[a] = False
+            return
+        mid = (a + b) // 2
+        _mark_well_conditioned(q, geometry, a, mid, ok)
+        _mark_well_conditioned(q, geometry, mid, b, ok)
+        return
+    ok[a:b] = np.linalg.cond(J) < WORKSPACE_COND_MAX
 
 
 def random_errors(
@@ -98,6 +134,7 @@ def simulate_measurements(
     position_only: bool = False,
     targets: tuple[str, ...] | None = None,
     tracker_from_base: tuple[FloatArray, FloatArray] | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> Measurements:
     """Measurements of the real robot ``geometry + dk`` (complete model) at joints ``q``, with noise.
 
@@ -112,6 +149,9 @@ def simulate_measurements(
     tracker_from_base : (R, t), optional
         Express the measurements in a tracker frame: ``p_tracker = R p_base + t``, orientations
         ``R R_plate``.
+    progress : callable, optional
+        Called with the fraction of the poses solved so far, in [0, 1] (the forward model is solved by
+        blocks of :data:`WORKSPACE_BLOCK` poses).
     """
     if noise_mm < 0 or noise_deg < 0:
         raise PkmcalError(f"noise must be >= 0, got {noise_mm} mm and {noise_deg} deg")
@@ -119,9 +159,9 @@ def simulate_measurements(
     n = q.shape[0]
     if targets is not None:
         g0 = replace(geometry, tcp=(0.0, 0.0, 0.0))
-        pose = delta.forward_complete(q, g0, dk)
+        tcp, R = _forward_blocks(q, g0, dk, progress)
         tools = np.array([geometry.target(t) for t in targets])
-        pts = pose.tcp[:, None, :] + np.einsum("nij,tj->nti", pose.R, tools)
+        pts = tcp[:, None, :] + np.einsum("nij,tj->nti", R, tools)
         pts = pts.reshape(-1, 3) @ Rt.T + tt
         pts = pts + rng.standard_normal(pts.shape) * noise_mm
         return Measurements(
@@ -133,13 +173,39 @@ def simulate_measurements(
             target_names=tuple(targets) * n,
             target_position=pts,
         )
-    sol = delta.forward_complete(q, geometry, dk)
-    pos = sol.tcp @ Rt.T + tt + rng.standard_normal(sol.tcp.shape) * noise_mm
+    tcp, R = _forward_blocks(q, geometry, dk, progress)
+    pos = tcp @ Rt.T + tt + rng.standard_normal(tcp.shape) * noise_mm
     rot = None
     if not position_only:
-        noise = rotation_matrix(rng.standard_normal(sol.tcp.shape) * np.radians(noise_deg))
-        rot = rotation_vector(noise @ Rt @ sol.R)
+        noise = rotation_matrix(rng.standard_normal(tcp.shape) * np.radians(noise_deg))
+        rot = rotation_vector(noise @ Rt @ R)
     return Measurements(q=q.copy(), position=pos, rotvec=rot, source="simulation")
+
+
+def _forward_blocks(
+    q: FloatArray, geometry: DeltaGeometry, dk: ArrayLike, progress: Callable[[float], None] | None
+) -> tuple[FloatArray, FloatArray]:
+    """TCP positions (N, 3) and plate rotations (N, 3, 3) of the complete model, by blocks of poses.
+
+    Each pose's Newton iterations are its own, so the blocks give the same numbers as one batch.
+    """
+    n = q.shape[0]
+    if n == 0:
+        sol = delta.forward_complete(q, geometry, dk)
+        return sol.tcp, sol.R
+    tcp = np.empty((n, 3))
+    R = np.empty((n, 3, 3))
+    for a in range(0, n, WORKSPACE_BLOCK):
+        b = min(n, a + WORKSPACE_BLOCK)
+        try:
+            sol = delta.forward_complete(q[a:b], geometry, dk)
+        except PkmcalError:
+            delta.forward_complete(q, geometry, dk)  # names the pose among all of them
+            raise
+        tcp[a:b], R[a:b] = sol.tcp, sol.R
+        if progress is not None:
+            progress(b / n)
+    return tcp, R
 
 
 @dataclass(frozen=True)
@@ -172,19 +238,28 @@ class Calibration:
         return layout_of(self.model)
 
     def check_robot(self, geometry: DeltaGeometry) -> None:
-        """Raise unless ``geometry`` is the robot of this calibration (any tool)."""
-        a, b = geometry, self.geometry
-        same = (a.base_radius, a.arm_length, a.rod_length, a.platform_radius, a.rod_spacing) == (
-            b.base_radius,
-            b.arm_length,
-            b.rod_length,
-            b.platform_radius,
-            b.rod_spacing,
-        )
-        if not same:
+        """Raise unless ``geometry`` is the robot of this calibration (any tool), naming what differs."""
+        differ = [
+            f"{name} {getattr(self.geometry, name):g} mm in the calibration, {getattr(geometry, name):g} mm "
+            "in the robot file"
+            for name in ROBOT_FIELDS
+            if getattr(geometry, name) != getattr(self.geometry, name)
+        ]
+        if differ:
             raise PkmcalError(
-                "the robot's nominal geometry differs from the one the calibration was identified for "
-                f"(calibration: {self.geometry}, robot: {geometry}); only the tool (tcp) may change"
+                "the robot's nominal geometry differs from the one the calibration was identified for: "
+                f"{'; '.join(differ)}; only the tool (tcp) may change"
+            )
+
+    def check_frame(self) -> None:
+        """Raise unless this calibration's base frame is the robot's (see ``accept_frame_shift``)."""
+        fe = self.info.get("frame_estimate") or {}
+        if fe.get("base_frame_determined", True) is False:
+            raise PkmcalError(
+                "this calibration cannot compensate targets given in the base frame: "
+                f"{fe.get('base_frame_reason') or 'its base frame was estimated with the geometry'}. "
+                "Identify again with a registration (--registration), or accept the shift "
+                "(--accept-frame-shift) if the targets are in the same frame as the measurements"
             )
 
     def compensate(
@@ -193,6 +268,7 @@ class Calibration:
         geometry: DeltaGeometry | None = None,
         *,
         method: CompensationMethod = "exact",
+        accept_frame_shift: bool = False,
     ) -> FloatArray:
         """Corrected joints for TCP targets.
 
@@ -207,16 +283,27 @@ class Calibration:
             Complete model only. ``"exact"`` (default): Newton on the complete equations of the identified
             robot, from the approximation. ``"approx"``: the paper's approximated ``IPR_C`` (eqs. 29-33).
             The classical model is compensated by its own closed-form ``IPR_S``, which is exact for it.
+        accept_frame_shift : bool
+            Compensate even when the calibration's base frame is not the robot's (tracker frame
+            estimated without a registration: see :meth:`check_frame`).
 
         Returns
         -------
         q : ndarray, shape (N, 3)
             Joint values (rad).
+
+        Raises
+        ------
+        PkmcalError
+            Another robot, a base frame not determined (unless accepted), a target out of reach, above
+            the base, at a singular pose, or needing joints outside the robot's joint limits.
         """
         if method not in COMPENSATION_METHODS:
             raise PkmcalError(f"method must be one of {', '.join(COMPENSATION_METHODS)}, got {method!r}")
         g = self.geometry if geometry is None else geometry
         self.check_robot(g)
+        if not accept_frame_shift:
+            self.check_frame()
         x = np.asarray(targets, dtype=float)
         if x.ndim != 2 or x.shape[1] != 3:
             raise PkmcalError(f"targets must have shape (N, 3), got {x.shape}")
@@ -226,7 +313,11 @@ class Calibration:
             if method == "approx":
                 return delta_fast.compensate_approximate(x, g, self.dk)
             return delta_fast.compensate_exact(x, g, self.dk)
-        return delta_simplified.inverse_simplified(x, g, self.dk)
+        x = as_points(x, "TCP targets")
+        delta_fast.check_targets(x, g, "compensation")
+        q = delta_simplified.inverse_simplified(x, g, self.dk)
+        delta_fast.check_joint_limits(q, x, g, "compensation")
+        return q
 
 
 def calibration_from_dict(data: dict[str, Any], source: str = "calibration") -> Calibration:

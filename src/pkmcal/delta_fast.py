@@ -75,6 +75,55 @@ def inverse_simplified_nominal(x: FloatArray, g: DeltaGeometry) -> tuple[FloatAr
     return q, c, np.stack([np.cos(q), np.sin(q)], axis=-1)
 
 
+def _where(x: FloatArray, k: int) -> str:
+    return f"target x = {x[k].tolist()} mm (target {k})"
+
+
+def check_targets(x: FloatArray, g: DeltaGeometry, what: str) -> None:
+    """Refuse, naming the first such target, targets that no Delta of this size reaches: beyond the sum of
+    its lengths from the base centre, or with the plate centre at or above the base (the plate hangs
+    below it; the closed-form inverse would return the mirrored branch, joints near -90 deg).
+
+    ``x`` (N, 3) must be finite (:func:`pkmcal.params.as_points`). Uses only comparisons of coordinates, so
+    huge values (1e300) are refused without overflow.
+    """
+    reach = g.base_radius + g.arm_length + g.rod_length + g.platform_radius
+    centre = x - g.tool
+    far = np.max(np.abs(centre), axis=1) > reach
+    if np.any(far):
+        k = int(np.argmax(far))
+        raise PkmcalError(
+            f"{what}: {_where(x, k)} is out of reach: the plate centre would be more than {reach:.6g} mm "
+            "(the sum of the robot's lengths) from the base centre"
+        )
+    above = centre[:, 2] >= 0.0
+    if np.any(above):
+        k = int(np.argmax(above))
+        raise PkmcalError(
+            f"{what}: {_where(x, k)} is above the base: the plate centre would be at "
+            f"z = {centre[k, 2]:.6g} mm, and the plate hangs below the base (z < 0)"
+        )
+
+
+def check_joint_limits(q: FloatArray, x: FloatArray, g: DeltaGeometry, what: str) -> None:
+    """Refuse joints outside the robot file's ``[limits]`` (when given), naming the first such target."""
+    if g.joint_limits is None:
+        return
+    lo = np.array([a for a, _ in g.joint_limits])
+    hi = np.array([b for _, b in g.joint_limits])
+    bad = (q < lo) | (q > hi)
+    rows = np.nonzero(np.any(bad, axis=1))[0]
+    if rows.size == 0:
+        return
+    k = int(rows[0])
+    i = int(np.nonzero(bad[k])[0][0])
+    raise PkmcalError(
+        f"{what}: {_where(x, k)} needs q{i + 1} = {np.degrees(q[k, i]):.4g} deg, outside the robot's joint "
+        f"limits [{np.degrees(lo[i]):.4g}, {np.degrees(hi[i]):.4g}] deg"
+        + (f" ({rows.size} targets in all)" if rows.size > 1 else "")
+    )
+
+
 def _dk_blocks(dk: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     e = delta.COMPLETE_LAYOUT.error_vector(dk, "dk")
     blocks = e[:42].reshape(6, 7)
@@ -136,6 +185,14 @@ def compensate_approximate(
     """
     g = geometry
     xa = as_points(x, "TCP targets")
+    check_targets(xa, g, "approximate compensation")
+    q = _approximate(xa, g, dk, backend, "approximate compensation")
+    check_joint_limits(q, xa, g, "approximate compensation")
+    return q
+
+
+def _approximate(xa: FloatArray, g: DeltaGeometry, dk: ArrayLike, backend: Backend, what: str) -> FloatArray:
+    """:func:`compensate_approximate` on checked targets; errors are labelled ``what``."""
     dbp, da, dl, dbeta = _dk_blocks(dk)
     if _use_numba(backend):
         from pkmcal import delta_kernels
@@ -147,7 +204,7 @@ def compensate_approximate(
             xa, _U, _V, _RODS_I.astype(np.int64), _S, geo, g.tool, dbp.copy(), da.copy(), dl.copy(),
             dbeta.copy(), q_out, status,
         )  # fmt: skip
-        _raise_status(status, xa, "approximate compensation")
+        _raise_status(status, xa, what)
         return q_out
     q, _c, cq = inverse_simplified_nominal(xa, g)
     d = 0.5 * g.rod_spacing
@@ -174,13 +231,14 @@ def compensate_approximate(
         + g.rod_length * dl
         - np.einsum("nmi,nmi->nm", e, np.cross(AP, dbeta[_RODS_I]))
     )
-    dX = _solve6(JX, rhs, "approximate compensation")
+    dX = _solve6(JX, rhs, what)
     # J_S^m: virtual rod n_i = (O_p + r v_i) - E_i, dq_i = n_i . dx / (n_i . dE_i/dq_i).
     n = (xa - g.tool)[:, None, :] + g.platform_radius * _V - E
     denom = LA * np.einsum("nij,nij->ni", n, wp)
     if np.any(np.abs(denom) < 1e-9 * LA * g.rod_length):
+        k = int(np.argmax(np.any(np.abs(denom) < 1e-9 * LA * g.rod_length, axis=1)))
         raise PkmcalError(
-            "approximate compensation: serial singularity (a rod orthogonal to its arm's motion)"
+            f"{what}: {_where(xa, k)} is at a serial singularity (a rod orthogonal to its arm's motion)"
         )
     dq = np.einsum("nij,nj->ni", n, dX[:, :3]) / denom
     return q - dq
@@ -221,7 +279,8 @@ def compensate_exact(
     xa = as_points(x, "TCP targets")
     dbp, da, dl, dbeta = _dk_blocks(dk)
     numba = _use_numba(backend)
-    q = compensate_approximate(xa, g, dk, backend=backend)
+    check_targets(xa, g, "exact compensation")
+    q = _approximate(xa, g, dk, backend, "exact compensation")
     n = xa.shape[0]
     Rp = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
     d = 0.5 * g.rod_spacing
@@ -244,6 +303,7 @@ def compensate_exact(
             lengths.copy(), float(tol), int(max_iter), q_out, status,
         )  # fmt: skip
         _raise_status(status, xa, "exact compensation")
+        check_joint_limits(q_out, xa, g, "exact compensation")
         return q_out
     ax, ay, az = a_arm[:, 0], a_arm[:, 1], a_arm[:, 2]
     active = np.arange(n)
@@ -261,6 +321,7 @@ def compensate_exact(
         keep = ~done
         active, e, dA, BC = active[keep], e[keep], dA[keep], BC[keep]
         if active.size == 0:
+            check_joint_limits(q, xa, g, "exact compensation")
             return q
         f = 0.5 * (np.sum(e**2, axis=-1) - lengths**2)
         J = np.empty((active.size, 6, 6))

@@ -24,10 +24,15 @@ from pkmcal.delta_calibration import (
     Method,
     Model,
 )
-from pkmcal.delta_problem import DeltaProblem, Prior, RigidTransform, fit_rigid
-from pkmcal.delta_simplified import DeltaGeometry
+from pkmcal.delta_problem import FRAME_LAYOUT, DeltaProblem, Prior, RigidTransform, fit_rigid
+from pkmcal.delta_simplified import CLASSICAL_LAYOUT, DeltaGeometry
 from pkmcal.errors import PkmcalError
-from pkmcal.identification import LINEAR_RANK_TOL, LinearIdentification, identify_linear
+from pkmcal.identification import (
+    LINEAR_RANK_TOL,
+    LinearIdentification,
+    analyse_identifiability,
+    identify_linear,
+)
 from pkmcal.measurements import Measurements
 from pkmcal.nonlinear import NonlinearIdentification, identify_nonlinear
 from pkmcal.params import FloatArray, ParameterLayout
@@ -41,6 +46,11 @@ OUTLIER_MODES: tuple[Outliers, ...] = ("flag", "drop", "robust")
 DEFAULT_OUTLIER_THRESHOLD = 5.0
 #: At most this fraction of the poses is flagged as outliers.
 MAX_OUTLIER_FRACTION = 0.25
+#: The status of each parameter in the calibration file: ``identified`` (estimated, with a std),
+#: ``absorbed`` (not identifiable from these data; its effect is carried by the base parameters of
+#: ``absorbed_into``), ``excluded`` (by the user: ``fix``, or outside ``only``), ``held`` (identifiable in
+#: principle, held at its first-order value because the data determine it too poorly).
+STATUSES = ("identified", "absorbed", "excluded", "held")
 
 
 @dataclass(frozen=True)
@@ -164,13 +174,13 @@ def identify(
         only=None if only is None else tuple(only),
         max_evaluations=max_evaluations,
     )
+    _check_names(spec)
+    _check_nominal_assembles(geometry, m)
     try:
-        flagged, stats = _detect_outliers(spec, m, outlier_threshold)
+        fit, flagged, stats = _fit_with_outliers(spec, m, outliers, outlier_threshold)
         keep = np.array([k for k in range(m.n_poses) if k not in flagged], dtype=int)
-        used = m.subset(keep) if outliers == "drop" and flagged else m
-        fit = _solve(spec, used, loss="huber" if outliers == "robust" else "linear")
     except PkmcalError as exc:
-        raise PkmcalError(f"{m.source}: {exc}") from exc
+        raise PkmcalError(f"{m.source}: {exc}{_metres_hint(geometry)}") from exc
     if outliers == "robust":
         # Report what the robust fit leaves far out.
         z = _pose_statistics(fit.problem, fit.final.residuals_after)
@@ -192,11 +202,76 @@ def identify(
         ],
         "used_in_fit": outliers != "drop" or not flagged,
     }
-    clean = m.subset(np.array([k for k in range(m.n_poses) if k not in flagged], dtype=int))
-    info["validation"] = _validate(spec, clean, val, "huber" if outliers == "robust" else "linear", fit)
-    info["validation"]["poses_used"] = "all poses not flagged as outliers"
+    # The validation scores the procedure that made the written model: its training folds hold the poses
+    # the fit used (flagged ones too, unless dropped); the held-out poses it scores are the unflagged ones
+    # (a flagged pose is a suspect measurement, not a test of the model).
+    train_pool = keep if outliers == "drop" else np.arange(m.n_poses)
+    info["validation"] = _validate(
+        spec, m, val, "huber" if outliers == "robust" else "linear", fit, train_pool, keep
+    )
+    info["validation"]["poses_used"] = (
+        "trained on the poses of the fit, scored on the poses not flagged as outliers"
+    )
+    warnings = sanity_warnings(spec, m, fit, info)
+    info["warnings"] = warnings
+    info["verdict"] = verdict(warnings)
     dk = fit.theta[: fit.problem.model_layout.size]
     return Calibration(model=model, geometry=geometry, dk=dk, identification=fit.final, info=info)
+
+
+def _fit_with_outliers(
+    spec: _Spec, m: Measurements, outliers: Outliers, threshold: float
+) -> tuple[_Fit, set[int], FloatArray]:
+    """The outlier search and the final fit.
+
+    A first search linearised about the nominal robot gives a provisional set; the fit without it is the
+    linearisation point of a second search. The first-order fit about the nominal robot leaves the
+    linearisation error in the residuals (it grows with the robot's errors: with 1 mm errors the typical
+    pose was 5-6 sigma, so the limit was 27-31 sigma and a 0.3 mm blunder went unseen); about the fitted
+    robot the typical pose is at the noise and the limit is ``threshold`` sigma.
+    """
+    flagged0, _ = _detect_outliers(spec, m, threshold)
+    keep0 = np.array([k for k in range(m.n_poses) if k not in flagged0], dtype=int)
+    fit0 = _solve(spec, m.subset(keep0) if flagged0 else m)
+    flagged, stats = _detect_outliers(spec, m, threshold, about=fit0)
+    keep = np.array([k for k in range(m.n_poses) if k not in flagged], dtype=int)
+    if outliers == "robust":
+        return _solve(spec, m, loss="huber", warm=fit0), flagged, stats
+    if outliers == "drop" and flagged:
+        return (fit0 if flagged == flagged0 else _solve(spec, m.subset(keep), warm=fit0)), flagged, stats
+    return (fit0 if not flagged0 else _solve(spec, m, warm=fit0)), flagged, stats
+
+
+def _check_names(spec: _Spec) -> None:
+    """Every name given to ``fix``, ``priors`` and ``only`` is a parameter of the model (or the frame)."""
+    lay = delta.COMPLETE_LAYOUT if spec.model == "complete" else CLASSICAL_LAYOUT
+    known = list(lay.names)
+    if spec.frame == "tracker" and spec.registration is None:
+        known += list(FRAME_LAYOUT.names)
+    for option, names in (
+        ("--fix", list(spec.fix)),
+        ("--prior", list(spec.priors)),
+        ("--only", list(spec.only or ())),
+    ):
+        for name in names:
+            if name not in known:
+                raise PkmcalError(
+                    f"{option} {name}: unknown parameter {name!r}; the {spec.model} model's parameters are "
+                    f"{', '.join(known)}"
+                )
+
+
+def _check_nominal_assembles(geometry: DeltaGeometry, m: Measurements) -> None:
+    """The nominal robot of the robot file can be assembled at the measured joints (else the robot file or
+    the joints are at fault, not the measured positions)."""
+    try:
+        delta.forward_complete(m.q, replace(geometry, tcp=(0.0, 0.0, 0.0)))
+    except PkmcalError as exc:
+        raise PkmcalError(
+            f"the robot file's nominal geometry cannot be assembled at the joints of {m.source} ({exc}); "
+            "check the robot file's dimensions (mm) and that the joints are in degrees"
+            f"{_metres_hint(geometry)}"
+        ) from exc
 
 
 @dataclass(frozen=True)
@@ -302,11 +377,19 @@ def _sub_layout(lay: ParameterLayout, allowed: tuple[int, ...]) -> ParameterLayo
     )
 
 
-def _solve(spec: _Spec, m: Measurements, loss: str = "linear", warm: _Fit | None = None) -> _Fit:
+def _solve(
+    spec: _Spec,
+    m: Measurements,
+    loss: str = "linear",
+    warm: _Fit | None = None,
+    about: _Fit | None = None,
+) -> _Fit:
     """First-order identification, then (nonlinear method) the exact fit.
 
     With ``warm`` (a fit of the same robot on more poses), the nonlinear fit starts from its solution; the
-    first-order step still provides the identifiability record.
+    first-order step still provides the identifiability record. With ``about`` (a fit of the same robot),
+    the first-order step is linearised about its solution instead of the nominal robot (one Gauss-Newton
+    step from there: the outlier search uses it, free of the linearisation error of the nominal start).
     """
     problem, allowed, start = _problem(spec, m)
     idx = list(allowed)
@@ -324,10 +407,10 @@ def _solve(spec: _Spec, m: Measurements, loss: str = "linear", warm: _Fit | None
     def jacobian(p: FloatArray) -> FloatArray:
         return problem.jacobian(embed(p))[:, idx]
 
-    zero = np.zeros(len(idx))
-    linear = identify_linear(jacobian(zero), residual(zero), sub, sig, units)
+    p0: FloatArray = np.zeros(len(idx)) if about is None else about.theta_for(problem)[idx]
+    linear = identify_linear(jacobian(p0), residual(p0), sub, sig, units)
     final: LinearIdentification = linear
-    p = linear.full_vector()
+    p: FloatArray = p0 + linear.full_vector()
     try:
         residual(p)
     except PkmcalError as exc:
@@ -375,9 +458,12 @@ def _flag(stat: FloatArray, threshold: float, rows_per_pose: int = 3) -> set[int
     return {int(k) for k in np.nonzero(stat > limit)[0]}
 
 
-def _detect_outliers(spec: _Spec, m: Measurements, threshold: float) -> tuple[set[int], FloatArray]:
+def _detect_outliers(
+    spec: _Spec, m: Measurements, threshold: float, about: _Fit | None = None
+) -> tuple[set[int], FloatArray]:
     """Forward search with the first-order fit: drop the worst pose while it is far out, then recheck.
 
+    The first-order fits are linearised about the nominal robot, or about the solution of ``about``.
     Returns the flagged poses and every pose's statistic from the fit without the flagged ones.
     """
     first = replace(spec, method="first-order")
@@ -385,7 +471,7 @@ def _detect_outliers(spec: _Spec, m: Measurements, threshold: float) -> tuple[se
     limit = int(MAX_OUTLIER_FRACTION * m.n_poses)
     while True:
         keep = np.array([k for k in range(m.n_poses) if k not in flagged], dtype=int)
-        fit = _solve(first, m.subset(keep))
+        fit = _solve(first, m.subset(keep), about=about)
         full_problem, _, _ = _problem(spec, m)
         stat = _pose_statistics(full_problem, full_problem.residual(fit.theta_for(full_problem)))
         candidates = _flag(stat[keep], threshold, _rows_per_pose(full_problem))
@@ -395,11 +481,21 @@ def _detect_outliers(spec: _Spec, m: Measurements, threshold: float) -> tuple[se
         flagged.add(worst)
 
 
-def _validate(spec: _Spec, m: Measurements, val: Validation, loss: str, whole: _Fit) -> dict[str, Any]:
+def _validate(
+    spec: _Spec,
+    m: Measurements,
+    val: Validation,
+    loss: str,
+    whole: _Fit,
+    train_pool: np.ndarray,
+    test_pool: np.ndarray,
+) -> dict[str, Any]:
     """Cross-validation: identify without some poses, predict their measured points, compare.
 
-    Each training fold is fitted from scratch to first order and, for the nonlinear method, from the
-    solution on all poses (``whole``) to the exact optimum of the fold's own data.
+    The poses are split into folds (seeded); each fold is identified on the poses of ``train_pool`` outside
+    it, and scored on its poses that are in ``test_pool``. Each training fold is fitted from scratch to
+    first order and, for the nonlinear method, from the solution on all poses (``whole``) to the exact
+    optimum of the fold's own data.
     """
     if val.kind == "none":
         return {"kind": "none"}
@@ -409,12 +505,18 @@ def _validate(spec: _Spec, m: Measurements, val: Validation, loss: str, whole: _
         folds = [order[f :: int(val.value)] for f in range(int(val.value))]
     else:
         folds = [order[: max(1, round(val.value * n))]]
-    if any(f.size == 0 for f in folds) or any(f.size == n for f in folds):
+    in_test = np.isin(np.arange(n), test_pool)
+    in_train = np.isin(np.arange(n), train_pool)
+    pairs = []
+    for f in folds:
+        held = np.isin(np.arange(n), f)
+        pairs.append((np.nonzero(in_train & ~held)[0], np.nonzero(in_test & held)[0]))
+    if any(tr.size == 0 or te.size == 0 for tr, te in pairs):
         return {"kind": val.kind, "value": val.value, "skipped": f"too few poses ({n}) for this validation"}
     achieved: list[FloatArray] = []
     model_var: list[FloatArray] = []
-    for test in folds:
-        train = np.setdiff1d(np.arange(n), test)
+    labels: list[str] = []
+    for train, test in pairs:
         try:
             fit = _solve(spec, m.subset(train), loss=loss, warm=whole)
         except PkmcalError as exc:
@@ -423,11 +525,13 @@ def _validate(spec: _Spec, m: Measurements, val: Validation, loss: str, whole: _
                 "value": val.value,
                 "skipped": f"a training fold could not be identified: {exc}",
             }
-        tp, _, _ = _problem(spec, m.subset(test))
+        tm = m.subset(test)
+        tp, _, _ = _problem(spec, tm)
         theta = fit.theta_for(tp)
         pose, _, _, _ = tp.point_rows()
         npts = pose.size
         achieved.append(np.linalg.norm(tp.residual(theta)[: 3 * npts].reshape(npts, 3), axis=1))
+        labels += [tm.labels[int(k)] for k in pose]
         base, cov = fit.final.floor_parameters()
         J = tp.jacobian(theta)[: 3 * npts][:, list(fit.allowed)][:, list(base)].reshape(npts, 3, -1)
         model_var.append(np.maximum(np.einsum("pij,jk,pik->p", J, cov, J), 0.0))
@@ -446,6 +550,7 @@ def _validate(spec: _Spec, m: Measurements, val: Validation, loss: str, whole: _
         "ratio": float(np.sqrt(np.mean(res_all**2)) / np.sqrt(np.mean(pred**2))),
         "note": "achieved: distance between each held-out measured point and the identified model's "
         "prediction; predicted: sqrt(3 sigma^2 + floor^2) (measurement noise plus model uncertainty)",
+        "per_point": {"pose": labels, "achieved_mm": res_all.tolist(), "predicted_mm": pred.tolist()},
     }
 
 
@@ -472,8 +577,10 @@ def _info(
     est_sub = final.identifiability.base
     estimated = {allowed[k] for k in est_sub}
     base_full = {allowed[k] for k in lin_iden.base}
-    absorbed = {n: list(c) for n, c in lin_iden.absorbed.items()}
+    coeffs = _clean_coefficients(fit)
+    absorbed = {n: list(c) for n, c in coeffs.items()}
     fixed = {lay.index(n) for n in spec.fix}
+    poor = set(lin_iden.poorly_determined)
     params = []
     for i, name in enumerate(lay.names):
         std = None
@@ -490,7 +597,19 @@ def _info(
         }
         if i in fixed:
             entry["fixed"] = True
-        elif i not in base_full:
+            entry |= {"status": "excluded", "reason": "held at the value given by --fix"}
+        elif i not in allowed:
+            entry |= {"status": "excluded", "reason": "not in --only (held at 0)"}
+        elif i in estimated:
+            entry["status"] = "identified"
+        elif i in base_full or name in poor:
+            entry["status"] = "held"
+            entry["reason"] = (
+                "identifiable, but the data determine it worse than 1 mm / 0.1 deg: held at its "
+                "first-order value"
+            )
+        else:
+            entry["status"] = "absorbed"
             entry["absorbed_into"] = absorbed.get(name, [])
         params.append(entry)
     before, after = final.stats_before(), final.stats_after()
@@ -510,10 +629,14 @@ def _info(
         "n_parameters": n_model,
         "parameters": [p for p in params if lay.names.index(p["name"]) < n_model],
         "base": [lay.names[allowed[k]] for k in lin_iden.base if allowed[k] < n_model],
-        "unidentifiable": [lay.names[j] for j in range(n_model) if j not in base_full and j not in fixed],
+        # Not identifiable from these data (absorbed); excluded and held parameters are listed apart.
+        "unidentifiable": [p["name"] for p in params[:n_model] if p["status"] == "absorbed"],
+        "excluded": [p["name"] for p in params[:n_model] if p["status"] == "excluded"],
+        "held": [p["name"] for p in params[:n_model] if p["status"] == "held"],
+        "status_counts": {st: sum(1 for p in params[:n_model] if p["status"] == st) for st in STATUSES},
         "no_effect": list(lin_iden.no_effect),
         "poorly_determined": list(lin_iden.poorly_determined),
-        "combinations": lin_iden.combinations,
+        "combinations": _combinations(lin_iden.base_names, coeffs),
         "condition_number": lin_iden.condition_number,
         "observability_index": _observability(fit.linear),
     }
@@ -529,6 +652,7 @@ def _info(
         T = problem.frame.perturbed(fit.theta[n_model:] if problem.estimate_frame else np.zeros(6))
         frame_names = lay.names[n_model:]
         inseparable = _inseparable_frame(fit) if problem.estimate_frame else []
+        crb_rot = _frame_rotation_crb_deg(fit) if problem.estimate_frame else []
         out["frame_estimate"] = {
             "source": "registration" if spec.registration is not None else "joint",
             "separable": [n for n in frame_names if n not in inseparable],
@@ -541,6 +665,22 @@ def _info(
             )
             if inseparable
             else None,
+            "base_frame_determined": not problem.estimate_frame,
+            "base_frame_reason": None
+            if not problem.estimate_frame
+            else (
+                "the base frame was estimated with the geometry (no registration): the tracker's "
+                "translation is absorbed by the plate points and the rotation is determined only given the "
+                "parameters held at their first-order value"
+                + (
+                    f" (with those free, its std is {', '.join(f'{v:.2g}' for v in crb_rot)} deg)"
+                    if crb_rot
+                    else ""
+                )
+                + "; the identified robot's base frame is shifted from the real one, so targets given in "
+                "the base frame are not compensated exactly: give a registration file (--registration)"
+            ),
+            "rotation_std_all_free_deg": crb_rot,
             "base_from_tracker_rotation_deg": np.degrees(rotation_vector(T.R)).tolist(),
             "base_from_tracker_translation_mm": T.t.tolist(),
             "parameters": [p for p in params if lay.names.index(p["name"]) >= n_model],
@@ -559,6 +699,8 @@ def _info(
             "labels": list(problem.measurements.labels),
             "before_sigma": _pose_statistics(problem, final.residuals_before).tolist(),
             "after_sigma": _pose_statistics(problem, final.residuals_after).tolist(),
+            "before_mm": _pose_rms_mm(problem, final.residuals_before).tolist(),
+            "after_mm": _pose_rms_mm(problem, final.residuals_after).tolist(),
         },
         "covariance": {
             "parameters": [lay.names[j] for j in est_list],
@@ -569,6 +711,79 @@ def _info(
         "measurements": m.source,
     }
     return out
+
+
+#: Coefficients of an absorbed combination whose contribution (relative to the absorbed column's norm) is
+#: below this are dropped: they are the rounding of an exact dependency, not a physical coupling.
+COMBINATION_TOL = 1e-6
+
+
+def _clean_coefficients(fit: _Fit) -> dict[str, dict[str, float]]:
+    """``{absorbed name: {base name: coefficient}}`` of the first-order fit, without negligible terms and
+    rounded to 6 significant digits (internal units, as :attr:`Identifiability.absorbed`)."""
+    problem = fit.problem
+    sig, _, _ = problem.rows()
+    W = problem.jacobian(fit.start)[:, list(fit.allowed)] / sig[:, None]
+    norms = np.linalg.norm(W, axis=0)
+    sub = fit.linear.identifiability.layout
+    out: dict[str, dict[str, float]] = {}
+    poor = set(fit.linear.identifiability.poorly_determined)
+    for other, cs in fit.linear.identifiability.absorbed.items():
+        if other in poor:
+            # Held, not absorbed: its column is independent, the projection is no combination.
+            continue
+        j = sub.index(other)
+        kept = {}
+        for b, c in cs.items():
+            if norms[j] > 0 and abs(c) * norms[sub.index(b)] / norms[j] > COMBINATION_TOL:
+                kept[b] = float(f"{c:.6g}")
+        out[other] = kept
+    return out
+
+
+def _combinations(base_names: tuple[str, ...], coeffs: dict[str, dict[str, float]]) -> dict[str, str]:
+    """Readable combination identified in place of each base parameter that absorbs others."""
+    terms: dict[str, list[tuple[str, float]]] = {}
+    for other, cs in coeffs.items():
+        for b, c in cs.items():
+            terms.setdefault(b, []).append((other, c))
+    out = {}
+    for b in base_names:
+        if b in terms:
+            text = b
+            for other, c in terms[b]:
+                sign = "-" if c < 0 else "+"
+                text += f" {sign} {other}" if abs(abs(c) - 1.0) < 1e-6 else f" {sign} {abs(c):.6g}*{other}"
+            out[b] = text
+    return out
+
+
+def _frame_rotation_crb_deg(fit: _Fit) -> list[float]:
+    """Standard deviations (deg) of the three frame rotations with every numerically identifiable
+    parameter free (the parameters the nonlinear fit holds included); empty after a first-order fit."""
+    final = fit.final
+    if not isinstance(final, NonlinearIdentification):
+        return []
+    sub = final.layout
+    out = []
+    for name in FRAME_LAYOUT.names[:3]:
+        k = sub.names.index(name) if name in sub.names else -1
+        if k not in final.crb_base:
+            return []
+        c = final.crb_base.index(k)
+        out.append(float(np.degrees(np.sqrt(final.crb_covariance[c, c]))))
+    return out
+
+
+def _pose_rms_mm(problem: DeltaProblem, residuals: FloatArray) -> FloatArray:
+    """Per pose: RMS over its measured points of the norm of the position residual (mm), shape (N,)."""
+    pose, _, _, _ = problem.point_rows()
+    npts = pose.size
+    d2 = np.sum(residuals[: 3 * npts].reshape(npts, 3) ** 2, axis=1)
+    n = problem.measurements.n_poses
+    sums = np.bincount(pose, weights=d2, minlength=n)
+    counts = np.bincount(pose, minlength=n)
+    return np.sqrt(sums / np.maximum(counts, 1))
 
 
 def _inseparable_frame(fit: _Fit) -> list[str]:
@@ -595,3 +810,270 @@ def _observability(res: LinearIdentification) -> float:
     if sv.size == 0:
         return 0.0
     return float(np.exp(np.mean(np.log(sv))) / np.sqrt(res.residuals_before.size))
+
+
+# --------------------------------------------------------------------------------------- sanity checks
+#: A warning: ``{"code": "kebab-case-code", "message": "what is wrong and what to do"}``.
+Warning = dict[str, str]
+
+#: sigma0 is "far from 1" when a chi-square test rejects it at this level and it is outside
+#: :data:`SIGMA0_RANGE` (a practical margin: on thousands of equations a 5 % misstated noise is significant
+#: but harmless).
+SIGMA0_P = 1e-3
+SIGMA0_RANGE = (0.8, 1.25)
+#: Validation ratios (achieved / predicted RMS) outside this range are reported.
+VALIDATION_RANGE = (0.75, 1.3)
+#: Identified errors beyond these are implausible for a built robot: lengths (mm) and fraction of the rod
+#: length, angles (deg).
+MAX_ERROR_MM = 5.0
+MAX_ERROR_FRACTION = 0.02
+MAX_ERROR_DEG = 1.0
+#: A robot dimension below this (mm) looks like metres.
+METRES_BELOW_MM = 5.0
+#: Poses whose joints agree to this (rad) are the same pose.
+SAME_JOINTS_RAD = 1e-9
+#: Poses used to compute the rank well-spread poses give.
+EXPECTED_RANK_POSES = 60
+
+
+def _warning(code: str, message: str) -> Warning:
+    return {"code": code, "message": message}
+
+
+def check_sigma0(sigma0: float, dof: int) -> Warning | None:
+    """sigma0 far from 1: a two-sided chi-square test of ``dof * sigma0^2`` on ``dof`` degrees of freedom."""
+    if dof <= 0 or not np.isfinite(sigma0):
+        return None
+    chi2 = dof * sigma0**2
+    if sigma0 > SIGMA0_RANGE[1]:
+        p = float(scipy.stats.chi2.sf(chi2, dof))
+        if p < SIGMA0_P:
+            return _warning(
+                "sigma0-high",
+                f"sigma0 = {sigma0:.3g}: the residuals are {sigma0:.3g} times the stated noise (chi-square "
+                f"test on {dof} degrees of freedom, p {_p_text(p)}); the stated noise "
+                "(--sigma-mm, --sigma-deg) "
+                "is too small, or the data do not fit the model: look at the poses with the largest "
+                "residuals, the units (mm, degrees) and the robot file",
+            )
+    elif sigma0 < SIGMA0_RANGE[0]:
+        p = float(scipy.stats.chi2.cdf(chi2, dof))
+        if p < SIGMA0_P:
+            return _warning(
+                "sigma0-low",
+                f"sigma0 = {sigma0:.3g}: the residuals are {sigma0:.3g} times the stated noise (chi-square "
+                f"test on {dof} degrees of freedom, p {_p_text(p)}); the stated noise "
+                "(--sigma-mm, --sigma-deg) "
+                "is too large, so the standard deviations are too large by about that factor",
+            )
+    return None
+
+
+def _p_text(p: float) -> str:
+    return f"= {p:.2g}" if p > 1e-300 else "< 1e-300"
+
+
+def check_validation(validation: Mapping[str, Any]) -> Warning | None:
+    """Achieved accuracy on held-out poses far from the predicted one."""
+    ratio = validation.get("ratio")
+    if ratio is None:
+        return None
+    lo, hi = VALIDATION_RANGE
+    if lo <= ratio <= hi:
+        return None
+    return _warning(
+        "validation-ratio",
+        f"validation: the held-out poses are predicted to {validation['achieved_rms_mm']:.3g} mm RMS, "
+        f"{ratio:.3g} times the {validation['predicted_rms_mm']:.3g} mm the noise and the model promise"
+        + (
+            "; the model does not generalise as its uncertainty says: check for outliers, the stated "
+            "noise and the units"
+            if ratio > hi
+            else "; the stated noise is probably too large"
+        ),
+    )
+
+
+def check_rank(rank: int, expected: int, n_parameters: int) -> Warning | None:
+    """Fewer identifiable parameters than well-spread poses of the same kind of measurement give."""
+    if rank >= expected:
+        return None
+    return _warning(
+        "rank-low",
+        f"rank {rank} of {n_parameters}: well-spread poses with these measured quantities identify "
+        f"{expected}; the poses do not cover the workspace (spread each joint over its range) or are too "
+        "few",
+    )
+
+
+def expected_rank(spec: _Spec, m: Measurements) -> int:
+    """Rank of the robot's parameters that :data:`EXPECTED_RANK_POSES` well-spread noiseless poses of the
+    nominal robot give, with the same measured quantities, model, fixed and chosen parameters."""
+    from pkmcal.delta_calibration import simulate_measurements, workspace_joints
+
+    g = spec.geometry
+    q = workspace_joints(g, EXPECTED_RANK_POSES, np.random.default_rng(0))
+    zero = np.zeros(delta.COMPLETE_LAYOUT.size)
+    rng = np.random.default_rng(0)
+    if m.has_targets:
+        names = tuple(dict.fromkeys(m.target_names))
+        sim = simulate_measurements(g, zero, q, 0.0, 0.0, rng, targets=names)
+    else:
+        sim = simulate_measurements(g, zero, q, 0.0, 0.0, rng, position_only=m.rotvec is None)
+    spread = replace(spec, frame="base", registration=None)
+    problem, allowed, start = _problem(spread, sim)
+    sig, _, _ = problem.rows()
+    J = problem.jacobian(start)[:, list(allowed)]
+    ident = analyse_identifiability(
+        J, _sub_layout(problem.layout, allowed), sig, tol=LINEAR_RANK_TOL, combinations=False
+    )
+    n_model = problem.model_layout.size
+    return sum(1 for k in ident.base if allowed[k] < n_model)
+
+
+def check_repeated_poses(q: FloatArray, labels: Sequence[str]) -> Warning | None:
+    """Poses measured at the same joints (the same pose entered twice)."""
+    key = np.round(np.asarray(q) / SAME_JOINTS_RAD)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    groups = [np.nonzero(inverse.ravel() == g)[0] for g in np.nonzero(counts > 1)[0]]
+    if not groups:
+        return None
+    text = "; ".join("poses " + ", ".join(labels[int(k)] for k in grp) for grp in groups[:5])
+    more = f" (and {len(groups) - 5} more groups)" if len(groups) > 5 else ""
+    return _warning(
+        "repeated-poses",
+        f"{sum(len(g) for g in groups)} poses have the same joints as another: {text}{more}; a pose "
+        "entered twice counts twice in the fit and the validation (remove the copies, or keep them only "
+        "if they are real repeated measurements)",
+    )
+
+
+def check_error_sizes(parameters: Sequence[Mapping[str, Any]], geometry: DeltaGeometry) -> Warning | None:
+    """Identified errors larger than a built robot plausibly has."""
+    limit_mm = min(MAX_ERROR_MM, MAX_ERROR_FRACTION * geometry.rod_length)
+    big = []
+    for p in parameters:
+        if p.get("status") in ("absorbed", "excluded"):
+            continue
+        limit = MAX_ERROR_DEG if p["unit"] == "deg" else limit_mm
+        if abs(p["value"]) > limit:
+            big.append(f"{p['name']} = {p['value']:.3g} {p['unit']}")
+    if not big:
+        return None
+    return _warning(
+        "errors-large",
+        f"identified errors beyond {limit_mm:.3g} mm / {MAX_ERROR_DEG:g} deg: {', '.join(big[:8])}"
+        + (f" and {len(big) - 8} more" if len(big) > 8 else "")
+        + "; a built robot is rarely that far from its drawing: check the robot file's nominal "
+        "dimensions, the units and the frame of the measurements",
+    )
+
+
+def check_orientation_units(spec: _Spec, m: Measurements, fit: _Fit) -> Warning | None:
+    """Orientations that look like radians in the degree columns: when the fit is poor (sigma0 above
+    :data:`SIGMA0_RANGE`), a first-order fit with the orientations multiplied by 180/pi is much better."""
+    now = fit.linear.sigma0
+    if not fit.problem.use_orientation or m.rotvec is None or now <= SIGMA0_RANGE[1]:
+        return None
+    try:
+        alt = _solve(replace(spec, method="first-order"), replace(m, rotvec=m.rotvec * (180.0 / np.pi)))
+    except PkmcalError:
+        return None
+    if alt.linear.sigma0 >= now / 3:
+        return None
+    return _warning(
+        "orientation-radians",
+        f"the orientations rx, ry, rz look like radians: the first-order fit has sigma0 {now:.3g}, and "
+        f"{alt.linear.sigma0:.3g} with the values read as radians; the columns rx, ry, rz must be in "
+        "degrees (multiply them by 57.2958)",
+    )
+
+
+def check_metres(geometry: DeltaGeometry) -> Warning | None:
+    """A robot file whose dimensions look like metres."""
+    dims = {
+        "base_radius": geometry.base_radius,
+        "arm_length": geometry.arm_length,
+        "rod_length": geometry.rod_length,
+        "platform_radius": geometry.platform_radius,
+    }
+    small = [f"{k} = {v:g}" for k, v in dims.items() if v < METRES_BELOW_MM]
+    if not small:
+        return None
+    return _warning(
+        "robot-in-metres",
+        f"the robot file's geometry looks like metres ({', '.join(small)}); its dimensions must be in mm",
+    )
+
+
+def _metres_hint(geometry: DeltaGeometry) -> str:
+    w = check_metres(geometry)
+    return "" if w is None else f" ({w['message']})"
+
+
+def check_joint_limits(q: FloatArray, labels: Sequence[str], geometry: DeltaGeometry) -> Warning | None:
+    """Measured joints outside the robot file's ``[limits]``."""
+    limits = getattr(geometry, "joint_limits", None)
+    if limits is None:
+        return None
+    lo = np.array([a for a, _ in limits])
+    hi = np.array([b for _, b in limits])
+    bad = np.nonzero(np.any((q < lo) | (q > hi), axis=1))[0]
+    if bad.size == 0:
+        return None
+    shown = ", ".join(labels[int(k)] for k in bad[:10]) + (
+        f" and {bad.size - 10} more" if bad.size > 10 else ""
+    )
+    return _warning(
+        "joints-outside-limits",
+        f"{bad.size} pose(s) have joints outside the robot file's [limits]: poses {shown}; check the "
+        "joint columns (degrees, sign, order) or the limits",
+    )
+
+
+def check_outliers_kept(outliers: Mapping[str, Any]) -> Warning | None:
+    """Poses flagged as outliers that stay in the fit (``--outliers flag``)."""
+    poses = outliers.get("poses", [])
+    if not poses or outliers.get("mode") != "flag":
+        return None
+    names = ", ".join(f"{p['pose']} ({p['residual_sigma']:.3g} sigma)" for p in poses[:10])
+    return _warning(
+        "outliers-kept",
+        f"{len(poses)} pose(s) look like bad measurements and are kept in the fit: {names}; they pull the "
+        "identified model: check those poses, or run again with --outliers drop (refit without them) or "
+        "--outliers robust",
+    )
+
+
+def check_frame(frame_estimate: Mapping[str, Any] | None) -> Warning | None:
+    """A base frame estimated with the geometry (tracker frame, no registration)."""
+    if not frame_estimate or frame_estimate.get("base_frame_determined", True):
+        return None
+    return _warning("base-frame-shifted", str(frame_estimate["base_frame_reason"]))
+
+
+def sanity_warnings(spec: _Spec, m: Measurements, fit: _Fit, info: Mapping[str, Any]) -> list[Warning]:
+    """All the checks on one identification, in the order they are reported."""
+    final = fit.final
+    dof = int(final.residuals_after.size - len(final.identifiability.base))
+    found = [
+        check_metres(spec.geometry),
+        check_joint_limits(m.q, m.labels, spec.geometry),
+        check_repeated_poses(m.q, m.labels),
+        check_outliers_kept(info["outliers"]),
+        check_sigma0(final.sigma0, dof),
+        check_orientation_units(spec, m, fit),
+        check_validation(info["validation"]),
+        check_rank(info["rank"], expected_rank(spec, m), info["n_parameters"]),
+        check_error_sizes(info["parameters"], spec.geometry),
+        check_frame(info.get("frame_estimate")),
+    ]
+    return [w for w in found if w is not None]
+
+
+def verdict(warnings: Sequence[Warning]) -> str:
+    """One line: ``ok: ...`` without warnings, else ``check: N warnings (codes)``."""
+    if not warnings:
+        return "ok: fit consistent with the stated noise, validation agrees"
+    codes = ", ".join(w["code"] for w in warnings)
+    return f"check: {len(warnings)} warning{'s' if len(warnings) > 1 else ''} ({codes})"
