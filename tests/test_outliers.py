@@ -89,12 +89,6 @@ def test_unequal_blunders_are_all_found_and_no_clean_pose_with_them(kind: str) -
     )
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="positions only: after the 2 mm blunder is dropped the limit is 31 sigma (typical 6), so the "
-    "0.5 and 0.3 mm blunders (29 and 17 sigma) are missed; passed on the tree of 01:40, fails since the "
-    "detection is linearised about a previous fit (same cause as the test below)",
-)
 def test_positions_only_blunders_are_found() -> None:
     rng = np.random.default_rng(32)
     dk = small_errors(rng)
