@@ -417,3 +417,28 @@ def test_out_of_reach_and_bad_input_are_reported() -> None:
         ld.forward_pose([[300.0, 300.0, 300.0]], GEOM, np.zeros(51))
     with pytest.raises(PkmcalError, match="LinearDeltaGeometry"):
         ld.forward_pose([[300.0, 300.0, 300.0]], object())  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("tcp", [(0.0, 0.0, -30.0), (8.0, -5.0, -40.0)])
+def test_closed_form_first_order_compensation_is_the_papers(tcp: tuple[float, float, float]) -> None:
+    geom = ld.LinearDeltaGeometry(tcp=tcp)
+    rng = np.random.default_rng(23)
+    dk = random_errors(rng)
+    x = ld.workspace_targets(geom, 300, rng)
+    generic = compensate_approximate(ld.LinearDeltaModel(geom), x, dk)
+    np.testing.assert_allclose(ld.compensate_first_order(x, geom, dk), generic, rtol=0, atol=1e-10)
+    assert np.abs(generic - ld.inverse_nominal(x, geom)).max() > 0.1
+
+
+def test_blocks_of_the_batched_paths(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(24)
+    dk = random_errors(rng)
+    x = ld.workspace_targets(GEOM, 40, rng)
+    whole_q, whole_c = ld.inverse_nominal(x, GEOM), ld.compensate_first_order(x, GEOM, dk)
+    monkeypatch.setattr(ld, "COMPENSATION_BLOCK", 7)
+    np.testing.assert_array_equal(ld.inverse_nominal(x, GEOM), whole_q)
+    np.testing.assert_array_equal(ld.compensate_first_order(x, GEOM, dk), whole_c)
+    x[23] = [0.0, -400.0, 10.0]
+    for f in (lambda: ld.inverse_nominal(x, GEOM), lambda: ld.compensate_first_order(x, GEOM, dk)):
+        with pytest.raises(PkmcalError, match=r"^target 24 \(x = \[0.0, -400.0, 10.0\] mm\) is out of reach"):
+            f()

@@ -786,13 +786,17 @@ def rod_closure(
 # --------------------------------------------------------------------------------------------------------
 
 
+#: Targets per block of :func:`inverse_nominal` and :func:`compensate_first_order`.
+COMPENSATION_BLOCK = 16384
+
+
 def inverse_nominal(x: ArrayLike, geometry: LinearDeltaGeometry) -> FloatArray:
     """Nominal inverse (eq. 29) in closed form, vectorised: nozzle targets (N, 3) to joints (N, 3) (mm).
 
     The firmware's formula: ``q_i = (z - t_z) + sqrt(L^2 - (x - t_x - X_i)^2 - (y - t_y - Y_i)^2)`` with
     ``(X_i, Y_i) = (R - r) (cos theta_i, sin theta_i)``. Equal to the complete model's inverse at ``dk = 0``
-    (a perfect printer's effector never rotates). One pass of a few array operations per tower: this is
-    the compensation's hot path.
+    (a perfect printer's effector never rotates). A few in-place array operations per tower on blocks of
+    :data:`COMPENSATION_BLOCK` targets (which stay in cache): this is the compensation's hot path.
 
     Raises
     ------
@@ -801,12 +805,22 @@ def inverse_nominal(x: ArrayLike, geometry: LinearDeltaGeometry) -> FloatArray:
     """
     g = _check_geometry(geometry)
     xa = as_points(x, "nozzle targets x")
-    p = xa.T - g.tool[:, None]  # (3, N), contiguous rows: nozzle to effector centre
+    out = np.empty_like(xa)
+    for start in range(0, xa.shape[0], COMPENSATION_BLOCK):
+        block = slice(start, start + COMPENSATION_BLOCK)
+        if not _inverse_nominal_block(xa[block], g, out[block]):
+            # The general kernel words the error (target, tower, distance).
+            virtual_columns(g).inverse(xa)
+    return out
+
+
+def _inverse_nominal_block(xa: FloatArray, g: LinearDeltaGeometry, q: FloatArray) -> bool:
+    """:func:`inverse_nominal` of one block into ``q``; ``False`` when a target is out of reach."""
+    p = xa.T - g.tool[:, None]  # (3, n), contiguous rows: nozzle to effector centre
     L2 = g.rod_length**2
-    out = np.empty((3, xa.shape[0]))
+    r2 = np.empty(xa.shape[0])
     dx = np.empty(xa.shape[0])
     for i, th in enumerate(TOWER_ANGLES):
-        r2 = out[i]
         np.subtract(p[0], g.delta_radius * np.cos(th), out=dx)
         np.multiply(dx, dx, out=r2)
         np.subtract(p[1], g.delta_radius * np.sin(th), out=dx)
@@ -814,12 +828,11 @@ def inverse_nominal(x: ArrayLike, geometry: LinearDeltaGeometry) -> FloatArray:
         r2 += dx
         np.subtract(L2, r2, out=r2)
         if r2.min(initial=np.inf) < 0:
-            # The general kernel words the error (target, tower, distance).
-            virtual_columns(g).inverse(xa)
+            return False
         np.sqrt(r2, out=r2)
         r2 += p[2]
-    q: FloatArray = out.T
-    return q
+        q[:, i] = r2
+    return True
 
 
 def inverse_jacobian_nominal(q: ArrayLike, geometry: LinearDeltaGeometry) -> FloatArray:
@@ -921,3 +934,122 @@ class LinearDeltaModel:
     def inverse_complete(self, x: FloatArray, dk: FloatArray, q_start: FloatArray) -> FloatArray:
         """Exact inverse of the model with errors ``dk`` from ``q_start``, ``(N, 3) -> (N, 3)``."""
         return inverse_joints(x, self.geometry, dk, q_start=q_start).q
+
+
+#: ``|det K| / prod |k_i|`` at or below which the parallelograms do not hold the effector's orientation
+#: (:func:`compensate_first_order`).
+ORIENTATION_TOL = 1e-9
+
+
+def compensate_first_order(x: ArrayLike, geometry: LinearDeltaGeometry, dk: ArrayLike) -> FloatArray:
+    """The paper's approximated complete inverse (eqs. 29-33) at the nominal geometry, in closed form.
+
+    Equal to :func:`pkmcal.compensation.compensate_approximate` with :class:`LinearDeltaModel` (the same
+    equations), without its Newton forward solutions and 6 x 6 solves: at the nominal geometry the pose of
+    ``q = IPR(x)`` is known (nozzle ``x``, effector not rotated) and both rods of a pair are parallel,
+    ``e_i = x - t - (R - r) u_i - q_i z``. With ``r_ij`` the row of ``J_kC dk`` of rod ``(i, j)``, the
+    difference of a pair's rod equations fixes the effector rotation,
+    ``2 d (t_i x e_i) . dalpha = r_i2 - r_i1`` (3 x 3, by Cramer's rule), and their mean gives the nozzle
+    error along the virtual rod, ``e_i . dx = (r_i1 + r_i2) / 2 - ((r u_i - t) x e_i) . dalpha``; then
+    ``dq_i = (e_i . dx) / e_{i,z}`` (eq. 32) and ``q = IPR(x) - dq`` (eq. 33).
+
+    Parameters
+    ----------
+    x : array_like, shape (N, 3)
+        Nozzle targets (mm), base frame.
+    geometry : LinearDeltaGeometry
+        Nominal geometry with the nozzle in use now.
+    dk : array_like, shape (54,)
+        Complete errors (identified base values in place, zero elsewhere).
+
+    Returns
+    -------
+    q : ndarray, shape (N, 3)
+        Compensated joints (mm).
+
+    Raises
+    ------
+    PkmcalError
+        For a target out of reach, or one where the rod pairs do not hold the effector's orientation.
+    """
+    g = _check_geometry(geometry)
+    e_all = COMPLETE_LAYOUT.error_vector(dk, "complete errors dk")
+    xa = as_points(x, "nozzle targets x")
+    out = np.empty((xa.shape[0], 3))
+    # Blocks small enough for the temporaries to stay in cache (about 3x faster than one pass at 1e6).
+    for start in range(0, xa.shape[0], COMPENSATION_BLOCK):
+        block = slice(start, start + COMPENSATION_BLOCK)
+        try:
+            out[block] = _compensate_block(xa[block], g, e_all)
+        except PkmcalError as exc:
+            index = getattr(exc, "pose_index", None)
+            if index is None:
+                raise
+            raise pose_error(exc.pose_template, start + index, xa.shape[0], "target") from None  # type: ignore[attr-defined]
+    return out
+
+
+def _compensate_block(xa: FloatArray, g: LinearDeltaGeometry, e_all: FloatArray) -> FloatArray:
+    """:func:`compensate_first_order` on one block of targets (checked by the caller)."""
+    q = inverse_nominal(xa, g).T  # (3, N), contiguous rows
+    blocks = e_all[:_TOWER0].reshape(3, 2, _ROD_BLOCK)
+    towers = e_all[_TOWER0:].reshape(3, _TOWER_BLOCK)
+    u, t = tower_frames()
+    cx, cy, cz = xa.T - g.tool[:, None]  # effector centre, rows of (3, N)
+    # Component arithmetic on (N,) arrays: a few dozen passes, no (N, 3) temporaries.
+    e, k, lever, mean, diff = [], [], [], [], []
+    for i in range(3):
+        ex = cx - g.delta_radius * u[i, 0]
+        ey = cy - g.delta_radius * u[i, 1]
+        ez = cz - q[i]
+        rel = blocks[i, :, 0:3] - blocks[i, :, 3:6]  # (2, 3): da - db of each rod
+        m = 0.5 * (rel[0] + rel[1])
+        dd = rel[1] - rel[0]
+        tilt_u, tilt_t, offset, scale = towers[i]
+        gx, gy, _ = tilt_t * u[i] - tilt_u * t[i]
+        dl_mean = 0.5 * g.rod_length * (blocks[i, 0, 6] + blocks[i, 1, 6])
+        mean.append(
+            ex * m[0]
+            + ey * m[1]
+            + ez * m[2]
+            + dl_mean
+            + q[i] * (ex * gx + ey * gy)
+            + ez * (offset + scale * q[i])
+        )
+        diff.append(ex * dd[0] + ey * dd[1] + ez * dd[2] + g.rod_length * (blocks[i, 1, 6] - blocks[i, 0, 6]))
+        tx, ty = g.rod_spacing * t[i, 0], g.rod_spacing * t[i, 1]
+        k.append((ty * ez, -tx * ez, tx * ey - ty * ex))  # 2 d (t_i x e_i)
+        ax, ay, az = g.effector_radius * u[i] - g.tool
+        lever.append((ay * ez - az * ey, az * ex - ax * ez, ax * ey - ay * ex))  # (r u_i - t) x e_i
+        e.append(ez)
+    c23, c31, c12 = _cross(k[1], k[2]), _cross(k[2], k[0]), _cross(k[0], k[1])
+    det = _dot(k[0], c23)
+    size = np.sqrt(_dot(k[0], k[0]) * _dot(k[1], k[1]) * _dot(k[2], k[2]))
+    bad = np.abs(det) <= ORIENTATION_TOL * size
+    if np.any(bad):
+        n = int(np.argmax(bad))
+        raise pose_error(
+            f"{{pose}} (x = {xa[n].round(6).tolist()} mm): the rod pairs do not hold the effector's "
+            "orientation there (singular)",
+            n,
+            xa.shape[0],
+            "target",
+        )
+    inv_det = 1.0 / det
+    dalpha = tuple((diff[0] * c23[c] + diff[1] * c31[c] + diff[2] * c12[c]) * inv_det for c in range(3))
+    out = np.empty((xa.shape[0], 3))
+    for i in range(3):
+        out[:, i] = q[i] - (mean[i] - _dot(lever[i], dalpha)) / e[i]
+    return out
+
+
+_Vec = tuple[FloatArray, FloatArray, FloatArray]
+
+
+def _cross(a: _Vec, b: _Vec) -> _Vec:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _dot(a: _Vec | tuple[FloatArray, ...], b: _Vec | tuple[FloatArray, ...]) -> FloatArray:
+    out: FloatArray = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    return out
