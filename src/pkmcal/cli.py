@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import csv
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import IO, Annotated, Any
+from typing import IO, Annotated, Any, Literal
 
 import numpy as np
 import typer
@@ -27,6 +29,41 @@ app.add_typer(reproduce_app, name="reproduce")
 
 console = Console()
 err_console = Console(stderr=True)
+
+#: Exit code of ``identify --strict`` when the calibration has warnings (errors exit with 2).
+STRICT_EXIT = 3
+
+
+def _version(value: bool) -> None:
+    if value:
+        from pkmcal import __version__
+
+        console.print(f"pkmcal {__version__}", highlight=False)
+        raise typer.Exit()
+
+
+@app.callback()
+def _main_options(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit."),
+    ] = False,
+) -> None:
+    """Geometric calibration of parallelogram-based parallel robots with their complete geometry."""
+
+
+def _finite(option: str, value: float, *, positive: bool = False) -> float:
+    """``value`` if it is finite and >= 0 (> 0 with ``positive``), else an error naming ``option``."""
+    if not np.isfinite(value) or value < 0 or (positive and value == 0):
+        want = "a finite number > 0" if positive else "a finite number >= 0"
+        raise PkmcalError(f"{option} must be {want}, got {value:g}")
+    return value
+
+
+def _names(items: list[str] | None) -> list[str]:
+    """Values of an option that may be repeated and may hold comma-separated lists."""
+    return [part.strip() for item in items or [] for part in item.split(",") if part.strip()]
+
 
 #: The paper's Fig. 7 case ("more configurations and lower noise"): our documented choice.
 FIG7_STEP_DEG = 1.0
@@ -172,27 +209,52 @@ def simulate(
     seed: Annotated[int, typer.Option(help="Seed of errors, poses and noise.")] = 0,
     truth: Annotated[Path | None, typer.Option(help="JSON file for the simulated errors.")] = None,
     position_only: Annotated[bool, typer.Option(help="Leave the orientation columns out.")] = False,
-    targets: Annotated[
-        str | None, typer.Option(help="Comma-separated plate targets of the robot file to measure instead.")
+    plate_targets: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--plate-targets",
+            help="Names of plate targets of the robot file's [targets] to measure instead of the TCP "
+            "(repeat the option or give a comma-separated list).",
+        ),
     ] = None,
+    old_targets: Annotated[str | None, typer.Option("--targets", hidden=True)] = None,
 ) -> None:
     """Make a reproducible imperfect robot (51 complete errors) and its measurements."""
     from pkmcal import delta, delta_calibration
-    from pkmcal.files import write_json
+    from pkmcal.files import check_paths, output_batch, write_json
     from pkmcal.measurements import write_measurements
     from pkmcal.robotfile import load_robot, robot_to_dict
 
+    if old_targets is not None:
+        raise PkmcalError(
+            "simulate --targets is now --plate-targets (names of plate targets); "
+            "--targets is the target file of pkmcal compensate"
+        )
+    check_paths({"--robot": robot}, {"--out": out, "--truth": truth})
+    if poses < 1:
+        raise PkmcalError(f"--poses must be >= 1, got {poses}")
+    for option, value in (
+        ("--errors-mm", errors_mm),
+        ("--errors-deg", errors_deg),
+        ("--noise-mm", noise_mm),
+        ("--noise-deg", noise_deg),
+    ):
+        _finite(option, value)
     geometry = load_robot(robot)
     rng = np.random.default_rng(seed)
     dk = delta_calibration.random_errors(delta.COMPLETE_LAYOUT, errors_mm, errors_deg, rng)
-    q = delta_calibration.workspace_joints(geometry, poses, rng)
-    names = None if targets is None else tuple(t.strip() for t in targets.split(",") if t.strip())
+    names = tuple(_names(plate_targets)) or None
     if names is not None:
         for t in names:
-            geometry.target(t)
-    meas = delta_calibration.simulate_measurements(
-        geometry, dk, q, noise_mm, noise_deg, rng, position_only=position_only, targets=names
-    )
+            try:
+                geometry.target(t)
+            except PkmcalError as exc:
+                raise PkmcalError(f"--plate-targets: {exc}") from exc
+    with console.status(f"simulating {poses} poses...") if poses >= 10_000 else _nothing():
+        q = delta_calibration.workspace_joints(geometry, poses, rng)
+        meas = delta_calibration.simulate_measurements(
+            geometry, dk, q, noise_mm, noise_deg, rng, position_only=position_only, targets=names
+        )
     lay = delta.COMPLETE_LAYOUT
     shown = lay.to_display(dk)
     record = {
@@ -209,13 +271,19 @@ def simulate(
         ],
         **_command_record(),
     }
-    write_measurements(out, meas)
-    if truth is not None:
-        write_json(truth, record)
+    with output_batch() as batch:
+        write_measurements(batch.stage(out), meas)
+        if truth is not None:
+            write_json(batch.stage(truth), record)
     console.print(
         f"wrote {poses} poses to {out}" + ("" if truth is None else f" and the errors to {truth}"),
         highlight=False,
     )
+
+
+@contextmanager
+def _nothing() -> Iterator[None]:
+    yield
 
 
 def _parse_assignments(items: list[str], option: str, with_std: bool) -> dict[str, Any]:
@@ -224,6 +292,8 @@ def _parse_assignments(items: list[str], option: str, with_std: bool) -> dict[st
     for item in items:
         name, sep, rest = item.partition("=")
         name = name.strip()
+        if name in out:
+            raise PkmcalError(f"{option}: {name} given twice")
         try:
             if not sep or not name:
                 raise ValueError
@@ -239,8 +309,6 @@ def _parse_assignments(items: list[str], option: str, with_std: bool) -> dict[st
             raise PkmcalError(
                 f"{option} {item!r}: expected {form} (mm or deg, as in the calibration file)"
             ) from None
-        if name in out and list(out).count(name) > 1:
-            raise PkmcalError(f"{option}: {name} given twice")
     return out
 
 
@@ -250,25 +318,46 @@ def identify_cmd(
     measurements: Annotated[Path, typer.Option("--measurements", help="Measurement CSV.")],
     out: Annotated[Path, typer.Option("--out", help="Calibration file (JSON) to write.")],
     model: Annotated[
-        str, typer.Option(help="complete (51 errors) or simplified (classical, 33).")
+        Literal["complete", "simplified"],
+        typer.Option(
+            help="complete (51 errors) or simplified (the classical virtual-rod model, 33).",
+        ),
     ] = "complete",
     method: Annotated[
-        str, typer.Option(help="nonlinear (exact model, iterated) or first-order (the paper's one step).")
+        Literal["nonlinear", "first-order"],
+        typer.Option(
+            help="nonlinear (exact model, iterated) or first-order (the paper's one step).",
+        ),
     ] = "nonlinear",
     sigma_mm: Annotated[float, typer.Option(help="Position measurement noise, std (mm).")] = 0.01,
     sigma_deg: Annotated[float, typer.Option(help="Orientation measurement noise, std (deg).")] = 0.002,
-    frame: Annotated[str, typer.Option(help="Frame of the measurements: base or tracker.")] = "base",
+    frame: Annotated[
+        Literal["base", "tracker"],
+        typer.Option(help="Frame of the measurements."),
+    ] = "base",
     registration: Annotated[
         Path | None,
         typer.Option(help="Registration CSV x_base,y_base,z_base,x,y,z (with --frame tracker)."),
     ] = None,
-    fix: Annotated[list[str] | None, typer.Option(help="NAME=VALUE: hold a parameter (mm, deg).")] = None,
-    prior: Annotated[
-        list[str] | None, typer.Option(help="NAME=VALUE+-STD: a prior on a parameter (mm, deg).")
+    fix: Annotated[
+        list[str] | None,
+        typer.Option(help="NAME=VALUE: hold a parameter (mm, deg); repeat or give a comma-separated list."),
     ] = None,
-    only: Annotated[str | None, typer.Option(help="Comma-separated names: identify only these.")] = None,
+    prior: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="NAME=VALUE+-STD: a prior on a parameter (mm, deg); repeat or give a comma-separated list."
+        ),
+    ] = None,
+    only: Annotated[
+        list[str] | None,
+        typer.Option(help="Identify only these parameters; repeat or give a comma-separated list."),
+    ] = None,
     outliers: Annotated[
-        str, typer.Option(help="flag (report, keep), drop (refit without) or robust.")
+        Literal["flag", "drop", "robust"],
+        typer.Option(
+            help="flag (report, keep in the fit), drop (refit without) or robust (down-weight).",
+        ),
     ] = "flag",
     outlier_threshold: Annotated[
         float, typer.Option(help="Flag poses beyond this many times the typical standardised residual.")
@@ -278,30 +367,33 @@ def identify_cmd(
     max_evaluations: Annotated[
         int | None, typer.Option(help="Residual evaluations allowed to each nonlinear run.")
     ] = None,
+    strict: Annotated[
+        bool,
+        typer.Option(
+            help=f"Treat every warning as a failure: exit {STRICT_EXIT} and write nothing.",
+        ),
+    ] = False,
 ) -> None:
     """Identify the robot's errors from measurements and write a calibration file."""
-    from pkmcal import delta_calibration, delta_identify
+    from pkmcal import delta_identify
     from pkmcal.delta_problem import fit_rigid
-    from pkmcal.files import write_json
+    from pkmcal.files import check_paths, output_batch, write_json
     from pkmcal.measurements import read_measurements, read_registration
     from pkmcal.robotfile import load_robot
 
-    if model not in delta_calibration.MODELS:
-        raise PkmcalError(f"--model must be one of {', '.join(delta_calibration.MODELS)}, got {model!r}")
-    if method not in delta_calibration.METHODS:
-        raise PkmcalError(f"--method must be one of {', '.join(delta_calibration.METHODS)}, got {method!r}")
-    if frame not in ("base", "tracker"):
-        raise PkmcalError(f"--frame must be base or tracker, got {frame!r}")
-    if outliers not in delta_identify.OUTLIER_MODES:
-        raise PkmcalError(
-            f"--outliers must be one of {', '.join(delta_identify.OUTLIER_MODES)}, got {outliers!r}"
-        )
+    check_paths(
+        {"--robot": robot, "--measurements": measurements, "--registration": registration},
+        {"--out": out, "--report": report},
+    )
     if registration is not None and frame != "tracker":
         raise PkmcalError("--registration needs --frame tracker")
+    _finite("--sigma-mm", sigma_mm, positive=True)
+    _finite("--sigma-deg", sigma_deg, positive=True)
+    _finite("--outlier-threshold", outlier_threshold, positive=True)
     validation = delta_identify.Validation.parse(validate)
-    fixed = _parse_assignments(fix or [], "--fix", with_std=False)
-    priors = _parse_assignments(prior or [], "--prior", with_std=True)
-    subset = None if only is None else [n.strip() for n in only.split(",") if n.strip()]
+    fixed = _parse_assignments(_names(fix), "--fix", with_std=False)
+    priors = _parse_assignments(_names(prior), "--prior", with_std=True)
+    subset = _names(only) or None
     geometry = load_robot(robot)
     meas = read_measurements(measurements)
     reg = None
@@ -326,7 +418,7 @@ def identify_cmd(
         method=method,
         sigma_mm=sigma_mm,
         sigma_deg=sigma_deg,
-        frame=frame,  # type: ignore[arg-type]
+        frame=frame,
         registration=reg,
         fix=fixed,
         priors=priors,
@@ -339,20 +431,30 @@ def identify_cmd(
     info = dict(cal.info) | _command_record()
     if reg_info is not None:
         info["registration"] = reg_info
+    warnings = list(info.get("warnings") or [])
+    if strict and warnings:
+        _print_calibration(info, None)
+        err_console.print(
+            f"[bold red]strict:[/bold red] {len(warnings)} warning(s); nothing written", highlight=False
+        )
+        raise typer.Exit(STRICT_EXIT)
     html = None
     if report is not None:
         from pkmcal.report import render_report
 
         html = render_report(info)
-    write_json(out, info)
-    if report is not None and html is not None:
-        from pkmcal.files import atomic_open
+    with output_batch() as batch:
+        write_json(batch.stage(out), info)
+        if report is not None and html is not None:
+            from pkmcal.files import write_with
 
-        with atomic_open(report) as fh:
-            fh.write(html)
-    _print_calibration(info, out)
-    if report is not None:
-        console.print(f"wrote {report}", highlight=False)
+            text = html
+            write_with(batch.stage(report), lambda fh: _write_text(fh, text))
+    _print_calibration(info, out, report)
+
+
+def _write_text(fh: IO[Any], text: str) -> None:
+    fh.write(text)
 
 
 @app.command("report")
@@ -362,8 +464,10 @@ def report_cmd(
 ) -> None:
     """Write a self-contained HTML report of a calibration file."""
 
+    from pkmcal.files import check_paths
     from pkmcal.report import write_report
 
+    check_paths({"calibration": calibration}, {"--out": out})
     data = _read_calibration_file(calibration)
     try:
         write_report(data, out)
@@ -372,7 +476,7 @@ def report_cmd(
     console.print(f"wrote {out}", highlight=False)
 
 
-def _print_calibration(info: dict[str, Any], out: Path) -> None:
+def _print_calibration(info: dict[str, Any], out: Path | None, report: Path | None = None) -> None:
     mode = "positions only" if info["position_only"] else "full pose"
     if info.get("measured") == "targets":
         mode = "plate targets"
@@ -438,8 +542,14 @@ def _print_calibration(info: dict[str, Any], out: Path) -> None:
             highlight=False,
         )
         if fe.get("warning"):
-            console.print(f"[bold yellow]warning:[/bold yellow] {fe['warning']}", highlight=False)
-    console.print(f"wrote {out}", highlight=False)
+            console.print(f"[bold yellow]warning:[/bold yellow] {escape(fe['warning'])}", highlight=False)
+    for w in info.get("warnings") or []:
+        console.print(f"[bold yellow]warning:[/bold yellow] {escape(w['message'])}", highlight=False)
+    if out is not None:
+        console.print(f"wrote {out}" + ("" if report is None else f" and {report}"), highlight=False)
+    if info.get("verdict"):
+        style = "green" if str(info["verdict"]).startswith("ok") else "yellow"
+        console.print(f"[bold {style}]verdict:[/bold {style}] {escape(info['verdict'])}", highlight=False)
 
 
 @app.command()
@@ -449,24 +559,41 @@ def compensate(
     targets: Annotated[Path, typer.Option("--targets", help="Target CSV x,y,z (mm, base frame).")],
     out: Annotated[Path, typer.Option("--out", help="Joint CSV q1,q2,q3 (deg) to write.")],
     method: Annotated[
-        str, typer.Option(help="exact (Newton on the identified model) or approx (the paper's first order).")
+        Literal["exact", "approx"],
+        typer.Option(
+            help="exact (Newton on the identified model) or approx (the paper's first order).",
+        ),
     ] = "exact",
+    accept_frame_shift: Annotated[
+        bool,
+        typer.Option(
+            help="Compensate base-frame targets even though the calibration could not determine the base "
+            "frame (tracker frame estimated without a registration): the joints carry that frame error.",
+        ),
+    ] = False,
 ) -> None:
     """Corrected joints for TCP targets (the robot file's tool: a tool change needs no new calibration)."""
 
     from pkmcal.delta_calibration import calibration_from_dict
-    from pkmcal.files import atomic_open
+    from pkmcal.files import atomic_open, check_paths
     from pkmcal.measurements import JOINT_COLUMNS, format_joint_rows, iter_targets
     from pkmcal.robotfile import load_robot
 
+    check_paths(
+        {"--robot": robot, "--calibration": calibration, "--targets": targets},
+        {"--out": out},
+    )
     geometry = load_robot(robot)
     data = _read_calibration_file(calibration)
-    from pkmcal.delta_calibration import COMPENSATION_METHODS
-
-    if method not in COMPENSATION_METHODS:
-        raise PkmcalError(f"--method must be one of {', '.join(COMPENSATION_METHODS)}, got {method!r}")
     cal = calibration_from_dict(data, source=str(calibration))
     cal.check_robot(geometry)
+    kwargs: dict[str, Any] = {"accept_frame_shift": True} if accept_frame_shift else {}
+    verdict = str(data.get("verdict") or "")
+    if verdict and not verdict.startswith("ok"):
+        err_console.print(
+            f"[bold yellow]note:[/bold yellow] {escape(str(calibration))} has the verdict: {escape(verdict)}",
+            highlight=False,
+        )
     total = 0
     # Streamed in chunks: memory stays bounded for any number of targets; the output appears only once
     # every chunk has been compensated (atomic rename), so an error leaves no half-written file.
@@ -474,22 +601,28 @@ def compensate(
         fh.write(",".join(JOINT_COLUMNS) + "\n")
         for first_row, x in iter_targets(targets):
             try:
-                q = cal.compensate(x, geometry, method=method)
+                q = cal.compensate(x, geometry, method=method, **kwargs)
             except PkmcalError as exc:
-                detail = _failing_rows(cal, x, geometry, method, first_row) or exc
+                detail = _failing_rows(cal, x, geometry, method, first_row, kwargs) or exc
                 raise PkmcalError(f"{targets}: {detail}") from exc
             fh.write(format_joint_rows(q))
             total += x.shape[0]
-    used = method if cal.model == "complete" else "closed-form IPR_S of the classical model"
+    used = (
+        f"{method} compensation"
+        if cal.model == "complete"
+        else "the closed-form inverse kinematics of the classical model"
+    )
     console.print(f"wrote {total} joint rows to {out} ({cal.model} model, {used})", highlight=False)
 
 
-def _failing_rows(cal: Any, x: Any, geometry: Any, method: str, first_row: int = 2) -> str:
+def _failing_rows(
+    cal: Any, x: Any, geometry: Any, method: str, first_row: int = 2, kwargs: dict[str, Any] | None = None
+) -> str:
     """On the failure path only: which target rows cannot be compensated, and why (first five)."""
     bad = []
     for k in range(x.shape[0]):
         try:
-            cal.compensate(x[k : k + 1], geometry, method=method)
+            cal.compensate(x[k : k + 1], geometry, method=method, **(kwargs or {}))
         except PkmcalError as exc:
             bad.append(f"row {k + first_row} (x, y, z = {', '.join(f'{v:g}' for v in x[k])} mm): {exc}")
         if len(bad) == 5:
