@@ -34,8 +34,18 @@ tilt{i}_t`` (rad), ``o{i}`` (mm), ``s{i}`` (dimensionless, unit ``"1"``).
 The complete pose is ``X = [x, y, z, alpha_x, alpha_y, alpha_z]``: the nozzle (mm) and the plate rotation
 vector (rad), both in the base frame, as for the rotary Delta (:mod:`pkmcal.delta`). The forward model is
 Newton on the six rod equations (:func:`pkmcal.rodplate.solve_forward`); the sensitivity ``S_C`` is
-eq. (21) by the implicit-function theorem on the rod equations. The classical (virtual-rod) model that
-firmware holds is :mod:`pkmcal.linear_delta_classical`.
+eq. (21) by the implicit-function theorem on the rod equations.
+
+At the nominal geometry (a perfect printer) the effector never rotates and the inverse is closed form per
+tower: :func:`inverse_nominal` (the firmware's formula, batched) and :func:`compensate_first_order` (the
+paper's eqs. 29-33 in closed form) are the compensation's fast path. The classical (virtual-rod) model
+that firmware holds is :mod:`pkmcal.linear_delta_classical`.
+
+Structural rank at the nominal geometry (60 well-spread poses, ``tests/test_linear_delta.py``): 33 of 54
+from full poses, 30 from nozzle positions only. Null directions: per rod, both ends moved by the same
+vector (only ``a_ij - b_ij`` is seen, 18); per tower, the endstop ``o_i`` against both carriage ends
+moved down by as much (3); from positions only also the six effector ends turned about the nozzle,
+``db_ij = w x (b_ij - t)`` (3: the effector's orientation is not measured).
 """
 
 from __future__ import annotations
@@ -871,9 +881,16 @@ def workspace_targets(
 def workspace_joints(
     geometry: LinearDeltaGeometry, n: int, rng: np.random.Generator, *, height: float | None = None
 ) -> FloatArray:
-    """``n`` well-conditioned joint configurations (mm), shape (n, 3): the nominal inverse of
-    :func:`workspace_targets` (condition number of the nominal rod equations at most
-    :data:`WORKSPACE_COND_MAX`; the print cylinder of a sound geometry is far from that).
+    """``n`` well-conditioned joint configurations spread over the print cylinder, shape (n, 3) (mm).
+
+    The nominal inverse of :func:`workspace_targets`, keeping poses where the condition number of the
+    nominal rod equations ``J_X`` is at most :data:`WORKSPACE_COND_MAX` (the print cylinder of a sound
+    geometry is far from that).
+
+    Raises
+    ------
+    PkmcalError
+        When 100 draws do not give ``n`` such poses.
     """
     g = _check_geometry(geometry)
     out = np.empty((0, 3))
