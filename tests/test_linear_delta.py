@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pkmcal import linear_delta as ld
 from pkmcal import linear_delta_classical as ldc
@@ -442,3 +444,31 @@ def test_blocks_of_the_batched_paths(monkeypatch: pytest.MonkeyPatch) -> None:
     for f in (lambda: ld.inverse_nominal(x, GEOM), lambda: ld.compensate_first_order(x, GEOM, dk)):
         with pytest.raises(PkmcalError, match=r"^target 24 \(x = \[0.0, -400.0, 10.0\] mm\) is out of reach"):
             f()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(1, 9),
+    seed=st.integers(0, 2**32 - 1),
+    tilt=st.booleans(),
+    size=st.floats(0.0, 3.0),
+)
+def test_property_forward_inverse_and_batches(n: int, seed: int, tilt: bool, size: float) -> None:
+    rng = np.random.default_rng(seed)
+    x = ld.workspace_targets(GEOM, n, rng)
+    dk = random_errors(rng, size)
+    inv = ld.inverse_joints(x, GEOM, dk)
+    assert np.max(np.abs(ld.rod_closure(inv.q, inv, GEOM, dk))) < 1e-10
+    np.testing.assert_allclose(ld.forward_pose(inv.q, GEOM, dk).tcp, x, rtol=0, atol=1e-9)
+    dk_s = ldc.classical_from_complete(GEOM, dk, tilt=tilt)
+    q_s = ldc.inverse_classical(x, GEOM, dk_s, tilt=tilt)
+    np.testing.assert_allclose(ldc.forward_classical(q_s, GEOM, dk_s, tilt=tilt), x, rtol=0, atol=1e-9)
+    k = int(rng.integers(n))
+    np.testing.assert_allclose(
+        ld.inverse_nominal(x, GEOM)[k], ld.inverse_nominal(x[k : k + 1], GEOM)[0], atol=0
+    )
+    np.testing.assert_allclose(
+        ld.compensate_first_order(x, GEOM, dk)[k],
+        ld.compensate_first_order(x[k : k + 1], GEOM, dk)[0],
+        atol=0,
+    )
