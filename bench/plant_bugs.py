@@ -103,6 +103,8 @@ def apply(dest: Path, m: Mutant) -> None:
 
 def run_tests(dest: Path, args: tuple[str, ...]) -> dict[str, Any]:
     env = dict(os.environ, PYTHONPATH=str(dest / "src"), PYTHONDONTWRITEBYTECODE="1")
+    # Small least-squares problems: BLAS threads only cost time (20x on a busy 2-core machine).
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
     check = subprocess.run(
         [sys.executable, "-c", "import pkmcal; print(pkmcal.__file__)"],
         cwd=dest,
