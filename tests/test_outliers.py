@@ -66,9 +66,10 @@ def labels(poses: list[int]) -> set[str]:
 
 @pytest.mark.parametrize("kind", ["full pose", "plate targets"])
 def test_unequal_blunders_are_all_found_and_no_clean_pose_with_them(kind: str) -> None:
-    """A 4 mm blunder beside 0.8 and 0.4 mm ones: the big one inflates the first fit's residuals (it would
-    mask the small ones and swamp clean poses if all were judged at once); the forward search drops it
-    first, refits and finds the others, and flags no clean pose."""
+    """A 4 mm blunder beside 0.8 and 0.4 mm ones. The big one inflates the first fit's residuals: judged in
+    one pass the small ones are masked (measured: first-pass limit 33 sigma, the 0.8 and 0.4 mm poses at
+    18-19; plate targets 25 against 22 and 15). The forward search drops the big one first, refits and
+    finds the others, and flags no clean pose (no swamping)."""
     rng = np.random.default_rng(31)
     dk = small_errors(rng)
     m = simulate_measurements(G, dk, workspace_joints(G, 40, rng), SIGMA_MM, SIGMA_DEG, rng, **KINDS[kind])
