@@ -241,9 +241,9 @@ def test_sensitivity_of_lengths_and_offsets_at_symmetric_pose() -> None:
         )
 
 
-def test_out_of_reach_target_raises_with_pose_index() -> None:
+def test_out_of_reach_target_raises_with_its_1_based_number() -> None:
     x = np.array([[0.0, 0.0, -1000.0], [0.0, 0.0, -3000.0]])
-    with pytest.raises(PkmcalError, match=r"pose 1 of 2.*out of reach"):
+    with pytest.raises(PkmcalError, match=r"target 2 \(x = .*out of reach"):
         inverse_simplified(x, GEOM)
 
 

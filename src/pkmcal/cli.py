@@ -179,9 +179,19 @@ def _read_calibration_file(path: Path) -> dict[str, Any]:
     import json
 
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        raw = path.read_bytes()
     except OSError as exc:
         raise PkmcalError(f"cannot read calibration file {path}: {exc.strerror or exc}") from exc
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise PkmcalError(
+            f"calibration file {path}, line {line}: byte 0x{raw[exc.start]:02x} is not UTF-8 text; "
+            "a calibration file is the UTF-8 JSON that pkmcal identify writes"
+        ) from None
+    try:
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise PkmcalError(f"calibration file {path} is not valid JSON: {exc}") from exc
     if not isinstance(data, dict):
