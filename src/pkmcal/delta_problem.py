@@ -30,6 +30,9 @@ from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector, sk
 
 Model = Literal["complete", "simplified"]
 
+#: Poses per block when the Jacobian is assembled (bounds the intermediate per-pose sensitivities).
+CHUNK_POSES = 8192
+
 #: The six parameters of the base-from-tracker transform, increments about the initial estimate:
 #: a rotation vector (base frame, left) and a translation (mm, base frame).
 FRAME_LAYOUT = ParameterLayout(
@@ -206,48 +209,101 @@ class DeltaProblem:
         return np.concatenate(parts)
 
     def _orientation_residual(self, R_pred: FloatArray, T: RigidTransform | None) -> FloatArray:
+        Rm = self._measured_rotation(slice(None), T)
+        return rotation_vector(Rm @ np.swapaxes(R_pred, -1, -2))
+
+    def _measured_rotation(self, poses: slice, T: RigidTransform | None) -> FloatArray:
+        """Measured plate rotations of ``poses`` in the base frame, shape (K, 3, 3)."""
         rv = self.measurements.rotvec
         if rv is None:
             raise PkmcalError(f"{self.measurements.source}: orientation asked for but not measured")
-        Rm = rotation_matrix(rv)
+        Rm = rotation_matrix(rv[poses])
         if T is not None:
             Rm = T.R @ Rm
-        return rotation_vector(Rm @ np.swapaxes(R_pred, -1, -2))
+        return Rm
 
     def jacobian(self, theta: ArrayLike) -> FloatArray:
-        """Derivative of the predicted side with respect to ``theta``, shape (M, n)."""
+        """Derivative of the predicted side with respect to ``theta``, shape (M, n).
+
+        Built into one (M, n) array by blocks of :data:`CHUNK_POSES` poses, so that the intermediate
+        per-pose sensitivities (6 x n per pose) never exist for all poses at once: the memory is the
+        result (8 M n bytes) plus a block.
+        """
         dk, fr = self._split(theta)
         pose, tools, measured, _ = self.point_rows()
         q = self.measurements.q
         g0 = replace(self.geometry, tcp=(0.0, 0.0, 0.0))
         nk = self.model_layout.size
-        blocks: list[FloatArray] = []
-        if self.model == "simplified":
-            S = delta_simplified.sensitivity_classical(q, g0, dk)
-            blocks.append(S[pose].reshape(-1, nk))
-        else:
-            JX, Jk, sol = delta.constraint_jacobians(q, g0, dk)
-            S0 = np.linalg.solve(JX, Jk)
-            Rt = np.einsum("pij,pj->pi", sol.R[pose], tools)
-            Sp = S0[pose, :3, :] - skew(Rt) @ S0[pose, 3:, :]
-            blocks.append(Sp.reshape(-1, nk))
-            if self.use_orientation:
-                # r = rotvec(R_meas R^T) and R -> Rot(da) R: dr = -J_r(r)^-1 da, J_r(r) = J_l(r)^T.
-                r = self._orientation_residual(sol.R, self._transform(fr))
-                Jl_r_inv = np.linalg.inv(left_jacobian(r))
-                Jr_inv = np.swapaxes(Jl_r_inv, -1, -2)
-                blocks.append((Jr_inv @ S0[:, 3:, :]).reshape(-1, nk))
-        J = np.concatenate(blocks, axis=0)
-        if self.estimate_frame:
-            r_or = None
-            if self.use_orientation and self.model == "complete":
-                r_or = self._orientation_residual(sol.R, self._transform(fr))
-            J = np.concatenate([J, self._frame_jacobian(fr, measured, q.shape[0], r_or)], axis=1)
         n = self.layout.size
-        P = np.zeros((len(self.priors), n))
+        n_poses, n_pts = q.shape[0], pose.size
+        n_or = 3 * n_poses if self.use_orientation and self.model == "complete" else 0
+        out = np.zeros((3 * n_pts + n_or + len(self.priors), n))
+        pts = out[: 3 * n_pts].reshape(n_pts, 3, n)
+        ori = out[3 * n_pts : 3 * n_pts + n_or].reshape(-1, 3, n)
+        T = self._transform(fr)
+        r_or = np.empty((n_poses, 3)) if n_or else None
+        sequential = bool(np.all(pose == np.arange(n_pts))) if n_pts == n_poses else False
+        for a in range(0, n_poses, CHUNK_POSES):
+            b = min(n_poses, a + CHUNK_POSES)
+            try:
+                self._jacobian_block(dk, g0, q, a, b, pose, tools, T, pts, ori, r_or, sequential)
+            except PkmcalError:
+                # Name the pose among all of them, not within the block.
+                if self.model == "simplified":
+                    delta_simplified.forward_simplified(q, g0, dk)
+                else:
+                    delta.constraint_jacobians(q, g0, dk)
+                raise
+        if self.estimate_frame:
+            out[: 3 * n_pts + n_or, nk:] = self._frame_jacobian(fr, measured, n_poses, r_or)
         for row, j in enumerate(self.priors):
-            P[row, j] = 1.0
-        return np.concatenate([J, P], axis=0)
+            out[3 * n_pts + n_or + row, j] = 1.0
+        return out
+
+    def _jacobian_block(
+        self,
+        dk: FloatArray,
+        g0: DeltaGeometry,
+        q: FloatArray,
+        a: int,
+        b: int,
+        pose: np.ndarray,
+        tools: FloatArray,
+        T: RigidTransform | None,
+        pts: FloatArray,
+        ori: FloatArray,
+        r_or: FloatArray | None,
+        sequential: bool,
+    ) -> None:
+        """Fill the point rows (``pts``, (P, 3, n)), orientation rows (``ori``, (N, 3, n)) and orientation
+        residuals (``r_or``, (N, 3)) of poses ``a:b``."""
+        nk = self.model_layout.size
+        if sequential:
+            mine: np.ndarray | slice = slice(a, b)
+            local = np.arange(b - a)
+        else:
+            mine = np.nonzero((pose >= a) & (pose < b))[0]
+            local = pose[mine] - a
+        if self.model == "simplified":
+            S = delta_simplified.sensitivity_classical(q[a:b], g0, dk)
+            pts[mine, :, :nk] = S if sequential else S[local]
+            return
+        JX, Jk, sol = delta.constraint_jacobians(q[a:b], g0, dk)
+        S0 = np.linalg.solve(JX, Jk)
+        del Jk
+        Rt = np.einsum("pij,pj->pi", sol.R[local], tools[mine])
+        if sequential:
+            block = S0[:, :3, :] - skew(Rt) @ S0[:, 3:, :]
+        else:
+            block = S0[local, :3, :] - skew(Rt) @ S0[local, 3:, :]
+        pts[mine, :, :nk] = block
+        if r_or is not None:
+            # r = rotvec(R_meas R^T) and R -> Rot(da) R: dr = -J_r(r)^-1 da, J_r(r) = J_l(r)^T.
+            Rm = self._measured_rotation(slice(a, b), T)
+            r = rotation_vector(Rm @ np.swapaxes(sol.R, -1, -2))
+            r_or[a:b] = r
+            Jr_inv = np.swapaxes(np.linalg.inv(left_jacobian(r)), -1, -2)
+            ori[a:b, :, :nk] = Jr_inv @ S0[:, 3:, :]
 
     def _frame_jacobian(
         self, fr: FloatArray, measured: FloatArray, n_poses: int, r_or: FloatArray | None

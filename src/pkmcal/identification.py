@@ -177,9 +177,22 @@ def analyse_identifiability(
     S = np.asarray(S_G, dtype=float)
     if S.ndim != 2 or S.shape[1] != layout.size:
         raise PkmcalError(f"S_G must have shape (M, {layout.size}), got {S.shape}")
-    if not np.all(np.isfinite(S)):
-        raise PkmcalError("S_G contains non-finite values")
-    W = _weighted(S, row_sigma)
+    # Every quantity below depends on the columns only through their inner products, which the triangular
+    # factor of the weighted matrix keeps: work on that (n x n) instead of the (M x n) matrix.
+    W = triangular_factor(S, _row_weights(S.shape[0], row_sigma), name="S_G")
+    return _analyse_factor(W, layout, priority=priority, tol=tol, max_std=max_std, combinations=combinations)
+
+
+def _analyse_factor(
+    W: FloatArray,
+    layout: ParameterLayout,
+    *,
+    priority: Sequence[str] | None,
+    tol: float,
+    max_std: dict[str, float] | None,
+    combinations: bool,
+) -> Identifiability:
+    """:func:`analyse_identifiability` on the triangular factor ``W`` of the weighted matrix."""
     norms = np.linalg.norm(W, axis=0)
     ref = norms.max() if norms.size else 0.0
     if ref == 0.0:
@@ -189,8 +202,7 @@ def analyse_identifiability(
     Wn = np.zeros_like(W)
     Wn[:, active] = W[:, active] / norms[active]
 
-    _, _, piv = scipy.linalg.qr(Wn, mode="economic", pivoting=True)
-    order = [int(p) for p in piv if active[p]]
+    order = pivot_order(Wn, active)
     if priority is not None:
         pri = [layout.index(p) for p in priority]
         order = [p for p in pri if active[p]] + [p for p in order if p not in pri]
@@ -235,6 +247,48 @@ def analyse_identifiability(
     )
 
 
+#: Columns whose residual norms agree to this relative amount count as tied in :func:`pivot_order`.
+PIVOT_TIE_TOL = 1e-10
+
+
+def pivot_order(Wn: FloatArray, active: np.ndarray) -> list[int]:
+    """Column order of a QR decomposition with column pivoting, ties broken by the lowest index.
+
+    At each step the column with the largest norm after projection on the columns already taken comes
+    next, as in LAPACK's ``geqp3``; columns within :data:`PIVOT_TIE_TOL` of that norm count as tied and
+    the first in layout order is taken. Symmetric mechanisms have exactly tied columns (equivalent
+    parameters of the three chains), and without the tolerance rounding would decide between them: the
+    base would then change with the order of the poses or the blocking of the computation.
+
+    Parameters
+    ----------
+    Wn : ndarray, shape (k, n)
+        Unit-norm columns (or their triangular factor).
+    active : ndarray of bool, shape (n,)
+        Columns to order (the others, with no effect, are left out).
+
+    Returns
+    -------
+    list of int
+    """
+    V = Wn.copy()
+    left = [int(j) for j in np.nonzero(active)[0]]
+    order: list[int] = []
+    while left:
+        res = np.linalg.norm(V[:, left], axis=0)
+        top = float(res.max())
+        if top == 0.0:
+            order += left
+            break
+        j = left[int(np.argmax(res >= top * (1.0 - PIVOT_TIE_TOL)))]
+        order.append(j)
+        left.remove(j)
+        u = V[:, j] / np.linalg.norm(V[:, j])
+        for _ in range(2):  # twice, for orthogonality to working precision
+            V[:, left] -= np.outer(u, u @ V[:, left])
+    return order
+
+
 def absorbed_combinations(
     W: FloatArray, layout: ParameterLayout, base: tuple[int, ...], threshold: float
 ) -> dict[str, dict[str, float]]:
@@ -265,15 +319,72 @@ def covariance_of(A: FloatArray) -> FloatArray:
     return (Rinv @ Rinv.T) / np.outer(cs, cs)
 
 
-def _weighted(S: FloatArray, row_sigma: ArrayLike | None) -> FloatArray:
+#: Rows per block of :func:`triangular_factor` (a block of the (M, n) matrix is formed at a time).
+CHUNK_ROWS = 16384
+
+
+def _row_weights(n_rows: int, row_sigma: ArrayLike | None) -> FloatArray | None:
+    """``1 / row_sigma`` after checking it, or ``None`` for unit weights."""
     if row_sigma is None:
-        return S
+        return None
     sig = np.asarray(row_sigma, dtype=float)
-    if sig.shape != (S.shape[0],):
-        raise PkmcalError(f"row_sigma must have shape ({S.shape[0]},), got {sig.shape}")
+    if sig.shape != (n_rows,):
+        raise PkmcalError(f"row_sigma must have shape ({n_rows},), got {sig.shape}")
     if not np.all(sig > 0):
         raise PkmcalError("measurement standard deviations must be positive")
-    return S / sig[:, None]
+    return 1.0 / sig
+
+
+def triangular_factor(
+    A: FloatArray,
+    row_weight: FloatArray | None = None,
+    *,
+    rhs: FloatArray | None = None,
+    name: str = "matrix",
+    chunk_rows: int = CHUNK_ROWS,
+) -> FloatArray:
+    """Triangular factor ``R`` of ``D A`` (``D = diag(row_weight)``), by blocks of rows (TSQR).
+
+    ``R^T R = A^T D^2 A``, so inner products, norms, projections and least-squares solutions of the
+    columns are those of ``D A``, without forming the weighted (M, n) matrix or its ``Q``: memory is one
+    block of :data:`CHUNK_ROWS` rows. Householder QR of the stacked ``[R; next block]`` keeps the backward
+    stability of a QR of the whole matrix (no normal equations, whose condition is squared).
+
+    Parameters
+    ----------
+    A : ndarray, shape (M, n)
+    row_weight : ndarray, shape (M,), optional
+        Row weights (the inverse noise standard deviations); unit weights by default.
+    rhs : ndarray, shape (M,), optional
+        A right-hand side appended as column ``n``: then ``R`` is that of ``D [A, rhs]``, whose first
+        ``n`` columns are the factor of ``D A`` and whose last column is ``Q^T D rhs`` (with the norm of
+        the part of ``D rhs`` outside the span of ``D A`` in its last row).
+    name : str
+        Name of ``A`` in the error for non-finite values.
+
+    Returns
+    -------
+    R : ndarray, shape (min(M, n'), n')
+        Upper triangular (``n' = n``, or ``n + 1`` with ``rhs``).
+    """
+    M, n = A.shape
+    width = n + (rhs is not None)
+    R = np.zeros((0, width))
+    step = max(chunk_rows, 4 * width)
+    for start in range(0, M, step):
+        stop = min(M, start + step)
+        block = np.empty((R.shape[0] + stop - start, width))
+        block[: R.shape[0]] = R
+        rows = block[R.shape[0] :]
+        rows[:, :n] = A[start:stop]
+        if rhs is not None:
+            rows[:, n] = rhs[start:stop]
+        if not np.all(np.isfinite(rows)):
+            raise PkmcalError(f"{name} contains non-finite values")
+        if row_weight is not None:
+            rows *= row_weight[start:stop, None]
+        R = np.asarray(np.linalg.qr(block, mode="r"), dtype=float)
+    return R
 
 
 @dataclass(frozen=True)
@@ -409,33 +520,43 @@ def identify_linear(
     """
     S = np.asarray(S_G, dtype=float)
     y = np.asarray(dX_G, dtype=float)
+    if S.ndim != 2 or S.shape[1] != layout.size:
+        raise PkmcalError(f"S_G must have shape (M, {layout.size}), got {S.shape}")
     if y.shape != (S.shape[0],):
         raise PkmcalError(f"dX_G must have shape ({S.shape[0]},), got {y.shape}")
     if not np.all(np.isfinite(y)):
         raise PkmcalError("measured deviations dX_G contain non-finite values")
     if len(row_units) != S.shape[0]:
         raise PkmcalError(f"row_units must have {S.shape[0]} entries, got {len(row_units)}")
-    ident = analyse_identifiability(S, layout, row_sigma, priority=priority, tol=tol, max_std=max_std)
+    M, n = S.shape
+    weight = _row_weights(M, row_sigma)
+    assert weight is not None  # row_sigma is required here
+    # One pass over the data: the factor of the weighted [S_G, dX_G] gives the identifiability (its first
+    # n columns) and the least-squares solution on any set of columns (with its last column).
+    Raug = triangular_factor(S, weight, rhs=y, name="S_G")
+    ident = _analyse_factor(
+        Raug[:, :n], layout, priority=priority, tol=tol, max_std=max_std, combinations=True
+    )
     b = ident.rank
-    M = S.shape[0]
     numeric = b + len(ident.poorly_determined)
     if M <= numeric:
         raise PkmcalError(
             f"too few measurements: {M} equations for {numeric} identifiable parameters; "
             f"at least {numeric + 1} are needed (more poses, or fewer parameters)"
         )
-    sig = np.asarray(row_sigma, dtype=float)
-    A = S[:, list(ident.base)] / sig[:, None]
-    yw = y / sig
+    base = list(ident.base)
+    A = Raug[:, base]
     # Column scaling for a well-conditioned solve; undone on the solution and covariance.
     cs = np.linalg.norm(A, axis=0)
     Q, R = np.linalg.qr(A / cs)
-    z = scipy.linalg.solve_triangular(R, Q.T @ yw)
+    z = scipy.linalg.solve_triangular(R, Q.T @ Raug[:, n])
     values = z / cs
     Rinv = scipy.linalg.solve_triangular(R, np.eye(b))
     cov = (Rinv @ Rinv.T) / np.outer(cs, cs)
-    after = y - S[:, list(ident.base)] @ values
-    sigma0 = float(np.sqrt(np.sum((after / sig) ** 2) / (M - b)))
+    full = np.zeros(n)
+    full[base] = values
+    after = y - S @ full
+    sigma0 = float(np.sqrt(np.sum((after * weight) ** 2) / (M - b)))
     return LinearIdentification(
         identifiability=ident,
         base_values=values,

@@ -36,6 +36,7 @@ from pkmcal.identification import (
     absorbed_combinations,
     analyse_identifiability,
     covariance_of,
+    triangular_factor,
 )
 from pkmcal.params import FloatArray, ParameterLayout
 
@@ -140,7 +141,8 @@ def select_free(
     Parameters
     ----------
     S_w : ndarray, shape (M, n)
-        Weighted Jacobian (rows divided by their noise standard deviation).
+        Weighted Jacobian (rows divided by their noise standard deviation), or its triangular factor
+        (:func:`pkmcal.identification.triangular_factor`): the result depends only on ``S_w^T S_w``.
     layout : ParameterLayout
     max_std : dict
         Largest standard deviation (internal units, by unit ``"mm"``/``"rad"``) of a freed parameter.
@@ -155,12 +157,13 @@ def select_free(
     tuple of int
         Indices of the free parameters, in layout order.
     """
-    ident = analyse_identifiability(S_w, layout, priority=priority, tol=tol, combinations=False)
+    W = triangular_factor(np.asarray(S_w, dtype=float), name="the weighted Jacobian")
+    ident = analyse_identifiability(W, layout, priority=priority, tol=tol, combinations=False)
     free = list(ident.base)
     limit = np.array([max_std[u] for u in layout.units])
     limit[list(current)] *= HYSTERESIS
     while free:
-        std = np.sqrt(np.diag(covariance_of(S_w[:, free])))
+        std = np.sqrt(np.diag(covariance_of(W[:, free])))
         ratio = std / limit[free]
         worst = int(np.argmax(ratio))
         if ratio[worst] <= 1.0:
@@ -182,6 +185,7 @@ def identify_nonlinear(
     tol: float = DEFAULT_RANK_TOL,
     max_evaluations: int | None = None,
     loss: str = "linear",
+    progress: Callable[[float], None] | None = None,
 ) -> NonlinearIdentification:
     """Fit the exact model to the measurements by iterated weighted least squares.
 
@@ -204,6 +208,16 @@ def identify_nonlinear(
     loss : str
         ``"linear"`` (least squares, Levenberg-Marquardt) or a robust loss of ``least_squares`` such as
         ``"huber"`` (trust-region reflective, ``f_scale`` = :data:`ROBUST_SCALE` weighted units).
+    progress : callable, optional
+        Called with the fraction done, in [0, 1], after each residual evaluation and at the end (with
+        1.0). The number of iterations is not known in advance, so the fraction before the end is an
+        estimate (evaluations so far over those plus :data:`PROGRESS_EXPECTED` more); it never decreases.
+
+    Notes
+    -----
+    Memory: the Jacobian is held once (plus the copy ``least_squares`` makes); the identifiability, the
+    free set and the covariances come from its triangular factor
+    (:func:`pkmcal.identification.triangular_factor`), computed by blocks of rows.
 
     Raises
     ------
@@ -212,13 +226,21 @@ def identify_nonlinear(
         more equations than free parameters.
     """
     sig = np.asarray(row_sigma, dtype=float)
+    weight = 1.0 / sig
     lim = DEFAULT_MAX_STD if max_std is None else max_std
     start = layout.check_vector(dk_start, "dk_start").astype(float, copy=True)
     dk = start.copy()
+    report = _Progress(progress)
     before = residual(np.zeros(layout.size))  # at the nominal geometry, as for the linear fit
     M = before.size
     evaluations = jacobians = 0
-    free = select_free(jacobian(dk) / sig[:, None], layout, lim, priority=priority, tol=tol)
+
+    def factor(at: FloatArray) -> FloatArray:
+        """Triangular factor of the weighted Jacobian at ``at`` (the (M, n) matrix is not kept)."""
+        return triangular_factor(jacobian(at), weight, name="the Jacobian")
+
+    W = factor(dk)
+    free = select_free(W, layout, lim, priority=priority, tol=tol)
     result = None
     rounds = 0
     for rounds in range(1, MAX_OUTER + 1):
@@ -231,7 +253,7 @@ def identify_nonlinear(
         held = start.copy()
         held[list(free)] = dk[list(free)]
         dk = held
-        result = _fit(residual, jacobian, sig, dk, list(free), max_evaluations, loss)
+        result = _fit(residual, jacobian, weight, dk, list(free), max_evaluations, loss, report)
         evaluations += int(result.nfev)
         jacobians += int(result.njev or 0)
         if result.status <= 0:
@@ -240,9 +262,8 @@ def identify_nonlinear(
                 f"(status {result.status}, {result.nfev} evaluations, cost {result.cost:.6g})"
             )
         dk[list(free)] = result.x
-        new_free = select_free(
-            jacobian(dk) / sig[:, None], layout, lim, priority=priority, tol=tol, current=free
-        )
+        W = factor(dk)
+        new_free = select_free(W, layout, lim, priority=priority, tol=tol, current=free)
         if rounds >= MONOTONE_AFTER:
             new_free = tuple(j for j in new_free if j in free)
         if new_free == free:
@@ -254,20 +275,21 @@ def identify_nonlinear(
         )
     assert result is not None
     idx = list(free)
-    S_w = jacobian(dk) / sig[:, None]
-    cov = covariance_of(S_w[:, idx])
+    # W is the factor of the weighted Jacobian at the final dk (computed for the last selection).
+    cov = covariance_of(W[:, idx])
     after = residual(dk)
-    ident_all = analyse_identifiability(S_w, layout, tol=tol, combinations=False)
-    ident = _free_identifiability(S_w, layout, free, ident_all)
-    sigma0 = float(np.sqrt(np.sum((after / sig) ** 2) / (M - len(idx))))
+    ident_all = analyse_identifiability(W, layout, tol=tol, combinations=False)
+    ident = _free_identifiability(W, layout, free, ident_all)
+    sigma0 = float(np.sqrt(np.sum((after * weight) ** 2) / (M - len(idx))))
     conv = Convergence(
         outer_iterations=rounds,
         evaluations=evaluations,
         jacobians=jacobians,
-        cost=float(0.5 * np.sum((after / sig) ** 2)),
+        cost=float(0.5 * np.sum((after * weight) ** 2)),
         status=int(result.status),
         message=str(result.message),
     )
+    report.done()
     return NonlinearIdentification(
         identifiability=ident,
         base_values=dk[idx].copy(),
@@ -279,21 +301,52 @@ def identify_nonlinear(
         dk=dk,
         convergence=conv,
         crb_base=ident_all.base,
-        crb_covariance=covariance_of(S_w[:, list(ident_all.base)]),
+        crb_covariance=covariance_of(W[:, list(ident_all.base)]),
     )
+
+
+#: Residual evaluations still expected at any time, for the progress estimate of :func:`identify_nonlinear`.
+PROGRESS_EXPECTED = 10
+
+
+class _Progress:
+    """Monotone progress estimate from the number of residual evaluations."""
+
+    def __init__(self, callback: Callable[[float], None] | None) -> None:
+        self.callback = callback
+        self.count = 0
+        self.last = 0.0
+
+    def step(self) -> None:
+        self.count += 1
+        self._send(self.count / (self.count + PROGRESS_EXPECTED))
+
+    def done(self) -> None:
+        self._send(1.0)
+
+    def _send(self, fraction: float) -> None:
+        if self.callback is not None and fraction >= self.last:
+            self.last = fraction
+            self.callback(fraction)
 
 
 def _fit(
     residual: Callable[[FloatArray], FloatArray],
     jacobian: Callable[[FloatArray], FloatArray],
-    sig: FloatArray,
+    weight: FloatArray,
     dk: FloatArray,
     idx: list[int],
     max_evaluations: int | None,
     loss: str = "linear",
+    report: _Progress | None = None,
 ) -> scipy.optimize.OptimizeResult:
-    """One Levenberg-Marquardt run over the parameters ``idx``, the others held at ``dk``."""
+    """One Levenberg-Marquardt run over the parameters ``idx``, the others held at ``dk``.
+
+    ``weight`` is the inverse noise standard deviation of each row.
+    """
     held = dk.copy()
+    every = idx == list(range(dk.size))
+    neg_weight = -weight[:, None]
 
     def full(p: FloatArray) -> FloatArray:
         v = held.copy()
@@ -301,10 +354,18 @@ def _fit(
         return v
 
     def fun(p: FloatArray) -> FloatArray:
-        return residual(full(p)) / sig
+        r = residual(full(p)) * weight
+        if report is not None:
+            report.step()
+        return r
 
     def jac(p: FloatArray) -> FloatArray:
-        return -jacobian(full(p))[:, idx] / sig[:, None]
+        J = jacobian(full(p))
+        if every:
+            return np.multiply(J, neg_weight)  # one new array: the caller's is left alone
+        sub = J[:, idx]  # already a copy: scale it in place
+        sub *= neg_weight
+        return sub
 
     robust = {} if loss == "linear" else {"loss": loss, "f_scale": ROBUST_SCALE}
     try:
