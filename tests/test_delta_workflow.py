@@ -27,6 +27,12 @@ def ok(*args: str | Path) -> str:
     return proc.stdout
 
 
+def bad_choice(option: str, stderr: str) -> bool:
+    """The error names the option and says the value is not one of its choices (ours or Click's)."""
+    text = " ".join(stderr.split())
+    return f"{option} must be one of" in text or f"Invalid value for '{option}'" in text
+
+
 @pytest.fixture(scope="module")
 def simulated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("delta")
@@ -123,7 +129,11 @@ def test_full_pose_round_trip_and_tool_change(simulated: dict[str, Path]) -> Non
     info = json.loads(calib.read_text())
     assert info["model"] == "complete" and not info["position_only"]
     assert info["rank"] == 42 and info["n_parameters"] == 51 and len(info["parameters"]) == 51
-    assert {p["name"] for p in info["parameters"] if not p["identifiable"]} == set(info["unidentifiable"])
+    # One status per parameter: the absorbed ones are the unidentifiable ones, outside the first-order base.
+    assert {p["name"] for p in info["parameters"] if p["status"] == "absorbed"} == set(info["unidentifiable"])
+    assert all(not p["identifiable"] for p in info["parameters"] if p["status"] == "absorbed")
+    assert all((p["std"] is not None) == (p["status"] == "identified") for p in info["parameters"])
+    assert info["verdict"].startswith("ok:") and info["warnings"] == []
     assert 0.7 < info["sigma0"] < 1.5
     assert (
         info["residuals"]["after"]["position_rms_mm"] < 0.015 < info["residuals"]["before"]["position_rms_mm"]
@@ -205,7 +215,7 @@ def test_methods_are_chosen_and_recorded(simulated: dict[str, Path]) -> None:
         "--method",
         "magic",
     )
-    assert proc.returncode == 2 and "--method must be one of approx, exact" in proc.stderr
+    assert proc.returncode == 2 and bad_choice("--method", proc.stderr)
 
 
 def test_position_only_round_trip(simulated: dict[str, Path]) -> None:
@@ -269,7 +279,7 @@ def test_command_line_errors(simulated: dict[str, Path], tmp_path: Path) -> None
         "--model",
         "quadratic",
     )
-    assert proc.returncode == 2 and "--model must be one of complete, simplified" in proc.stderr
+    assert proc.returncode == 2 and bad_choice("--model", proc.stderr)
     few = tmp_path / "few.csv"
     few.write_text("\n".join(simulated["meas"].read_text().splitlines()[:5]) + "\n")
     proc = pkmcal(

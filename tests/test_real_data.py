@@ -64,9 +64,11 @@ def test_tracker_frame_by_registration_and_jointly(robot: dict) -> None:
     assert tcp_error(robot, reg, 100.0) < 0.1 and tcp_error(robot, reg, 400.0) < 0.15
     joint = identify(G, meas, frame="tracker", validation=NO_VAL, **SIG)
     fe = joint.info["frame_estimate"]
-    # The rotation separates from the geometry; the translation is absorbed by the plate points.
-    assert fe["separable"] == ["frame_rx", "frame_ry", "frame_rz"]
-    assert fe["not_separable"] == ["frame_x", "frame_y", "frame_z"] and "registration" in fe["warning"]
+    # At the nominal robot a tracker shift or rotation is an exact combination of the robot's errors: on
+    # the measured points the rotation separates only by about 1e-3 (through the robot's own errors).
+    assert fe["separable"] == []
+    assert fe["not_separable"] == ["frame_rx", "frame_ry", "frame_rz", "frame_x", "frame_y", "frame_z"]
+    assert "registration" in fe["warning"] and fe["base_frame_determined"] is False
     # The rotation comes out near the truth but biased beyond its reported std (we measured 10-20 std,
     # 0.02-0.07 deg): the inseparable translation is absorbed by the plate points only to first order.
     # That is why the docs recommend a registration; this checks only that the estimate is sane.

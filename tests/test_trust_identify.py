@@ -250,7 +250,8 @@ def test_joint_frame_calibration_refuses_base_frame_compensation(robot: dict) ->
     meas = simulate_measurements(G, robot["dk"], robot["q"], 0.01, 0.002, rng, tracker_from_base=(R, t))
     joint = identify(G, meas, frame="tracker", validation=NO_VAL, **SIG)
     fe = joint.info["frame_estimate"]
-    assert fe["base_frame_determined"] is False and "base-frame-shifted" in codes(joint)
+    assert fe["base_frame_determined"] is False and codes(joint) == ["base-frame-shifted"]
+    assert "--registration" in joint.info["warnings"][0]["message"]
     # With the held parameters free the rotation is determined to degrees, not to the 0.002 deg of the
     # conditional std.
     assert min(fe["rotation_std_all_free_deg"]) > 0.05

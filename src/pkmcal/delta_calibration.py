@@ -259,7 +259,7 @@ class Calibration:
                 "this calibration cannot compensate targets given in the base frame: "
                 f"{fe.get('base_frame_reason') or 'its base frame was estimated with the geometry'}. "
                 "Identify again with a registration (--registration), or accept the shift "
-                "(--accept-frame-shift) if the targets are in the same frame as the measurements"
+                "(--accept-frame-shift) if the targets do not depend on where the base frame is"
             )
 
     def compensate(

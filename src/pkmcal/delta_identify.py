@@ -669,16 +669,17 @@ def _info(
             "base_frame_reason": None
             if not problem.estimate_frame
             else (
-                "the base frame was estimated with the geometry (no registration): the tracker's "
-                "translation is absorbed by the plate points and the rotation is determined only given the "
-                "parameters held at their first-order value"
+                "the base frame was estimated with the geometry (no registration): at the nominal robot "
+                "a shift or rotation of the tracker is an exact combination of the robot's errors, so the "
+                "identified robot carries part of it (the rotation is separated only through the robot's "
+                "own errors"
                 + (
-                    f" (with those free, its std is {', '.join(f'{v:.2g}' for v in crb_rot)} deg)"
+                    f"; with every identifiable parameter free its std is "
+                    f"{', '.join(f'{v:.2g}' for v in crb_rot)} deg"
                     if crb_rot
                     else ""
                 )
-                + "; the identified robot's base frame is shifted from the real one, so targets given in "
-                "the base frame are not compensated exactly: give a registration file (--registration)"
+                + ") and its base frame is shifted from the robot's"
             ),
             "rotation_std_all_free_deg": crb_rot,
             "base_from_tracker_rotation_deg": np.degrees(rotation_vector(T.R)).tolist(),
@@ -787,11 +788,20 @@ def _pose_rms_mm(problem: DeltaProblem, residuals: FloatArray) -> FloatArray:
 
 
 def _inseparable_frame(fit: _Fit) -> list[str]:
-    """Frame parameters whose column lies (within the rank tolerance) in the span of the geometry columns."""
+    """Frame parameters whose column lies (within the rank tolerance) in the span of the geometry columns.
+
+    Judged on the nominal robot's own points at the measured joints (expressed in the tracker frame by the
+    initial frame), where the geometry columns are evaluated: on the measured points themselves, the
+    robot's errors make the frame rotations independent of the geometry by about 1e-3 (0.3 mm errors),
+    above the rank tolerance, though at the nominal robot they are exact combinations of the geometry
+    errors; fitted, they then come out biased by many times their standard deviation.
+    """
     problem = fit.problem
     n_model = problem.model_layout.size
-    sig, _, _ = problem.rows()
-    J = problem.jacobian(fit.start) / sig[:, None]
+    nominal = _nominal_measurements(problem)
+    probe = replace(problem, measurements=nominal)
+    sig, _, _ = probe.rows()
+    J = probe.jacobian(fit.start) / sig[:, None]
     geo = [j for j in fit.allowed if j < n_model]
     G = J[:, geo]
     out = []
@@ -801,6 +811,20 @@ def _inseparable_frame(fit: _Fit) -> list[str]:
         if np.linalg.norm(col - G @ c) <= LINEAR_RANK_TOL * np.linalg.norm(col):
             out.append(problem.layout.names[j])
     return out
+
+
+def _nominal_measurements(problem: DeltaProblem) -> Measurements:
+    """What the nominal robot gives at the measured joints, in the measurements' frame (initial frame)."""
+    m = problem.measurements
+    T = problem.frame if problem.frame is not None else RigidTransform()
+    pose, tools, _, _ = problem.point_rows()
+    sol = delta.forward_complete(m.q, replace(problem.geometry, tcp=(0.0, 0.0, 0.0)))
+    pts = sol.tcp[pose] + np.einsum("pij,pj->pi", sol.R[pose], tools)
+    tracker = (pts - T.t) @ T.R  # p_tracker = R^T (p_base - t)
+    rot = None if m.rotvec is None else rotation_vector(T.R.T @ sol.R)
+    if m.has_targets:
+        return replace(m, target_position=tracker)
+    return replace(m, position=tracker, rotvec=rot)
 
 
 def _observability(res: LinearIdentification) -> float:
@@ -894,21 +918,28 @@ def check_validation(validation: Mapping[str, Any]) -> Warning | None:
     )
 
 
-def check_rank(rank: int, expected: int, n_parameters: int) -> Warning | None:
-    """Fewer identifiable parameters than well-spread poses of the same kind of measurement give."""
+def check_rank(rank: int, expected: int, n_free: int) -> Warning | None:
+    """Fewer independent directions than well-spread poses of the same kind of measurement give."""
     if rank >= expected:
         return None
     return _warning(
         "rank-low",
-        f"rank {rank} of {n_parameters}: well-spread poses with these measured quantities identify "
-        f"{expected}; the poses do not cover the workspace (spread each joint over its range) or are too "
-        "few",
+        f"the data identify {rank} independent combinations of the {n_free} parameters left free; "
+        f"well-spread poses with these measured quantities identify {expected}: the poses do not cover the "
+        "workspace (spread each joint over its range) or are too few",
     )
 
 
+def _numerical_rank(fit: _Fit) -> int:
+    """Independent directions of the first-order fit, the poorly determined ones included."""
+    ident = fit.linear.identifiability
+    return ident.rank + len(ident.poorly_determined)
+
+
 def expected_rank(spec: _Spec, m: Measurements) -> int:
-    """Rank of the robot's parameters that :data:`EXPECTED_RANK_POSES` well-spread noiseless poses of the
-    nominal robot give, with the same measured quantities, model, fixed and chosen parameters."""
+    """Numerical rank of the free columns (the robot's parameters, and the frame's when it is estimated)
+    that :data:`EXPECTED_RANK_POSES` well-spread noiseless poses of the nominal robot give, with the same
+    measured quantities, model, fixed and chosen parameters (the first-order rank tolerance)."""
     from pkmcal.delta_calibration import simulate_measurements, workspace_joints
 
     g = spec.geometry
@@ -920,15 +951,16 @@ def expected_rank(spec: _Spec, m: Measurements) -> int:
         sim = simulate_measurements(g, zero, q, 0.0, 0.0, rng, targets=names)
     else:
         sim = simulate_measurements(g, zero, q, 0.0, 0.0, rng, position_only=m.rotvec is None)
-    spread = replace(spec, frame="base", registration=None)
+    # The same free columns: the frame is estimated (jointly) or not (base frame, or a registration).
+    joint = spec.frame == "tracker" and spec.registration is None
+    spread = spec if joint else replace(spec, frame="base", registration=None)
     problem, allowed, start = _problem(spread, sim)
     sig, _, _ = problem.rows()
     J = problem.jacobian(start)[:, list(allowed)]
     ident = analyse_identifiability(
         J, _sub_layout(problem.layout, allowed), sig, tol=LINEAR_RANK_TOL, combinations=False
     )
-    n_model = problem.model_layout.size
-    return sum(1 for k in ident.base if allowed[k] < n_model)
+    return ident.rank
 
 
 def check_repeated_poses(q: FloatArray, labels: Sequence[str]) -> Warning | None:
@@ -1049,7 +1081,12 @@ def check_frame(frame_estimate: Mapping[str, Any] | None) -> Warning | None:
     """A base frame estimated with the geometry (tracker frame, no registration)."""
     if not frame_estimate or frame_estimate.get("base_frame_determined", True):
         return None
-    return _warning("base-frame-shifted", str(frame_estimate["base_frame_reason"]))
+    return _warning(
+        "base-frame-shifted",
+        f"{frame_estimate['base_frame_reason']}: targets given in the base frame would be missed by that "
+        "shift; give a registration file (--registration) to compensate them (compensate refuses them "
+        "otherwise, unless --accept-frame-shift)",
+    )
 
 
 def sanity_warnings(spec: _Spec, m: Measurements, fit: _Fit, info: Mapping[str, Any]) -> list[Warning]:
@@ -1064,7 +1101,7 @@ def sanity_warnings(spec: _Spec, m: Measurements, fit: _Fit, info: Mapping[str, 
         check_sigma0(final.sigma0, dof),
         check_orientation_units(spec, m, fit),
         check_validation(info["validation"]),
-        check_rank(info["rank"], expected_rank(spec, m), info["n_parameters"]),
+        check_rank(_numerical_rank(fit), expected_rank(spec, m), len(fit.allowed)),
         check_error_sizes(info["parameters"], spec.geometry),
         check_frame(info.get("frame_estimate")),
     ]
