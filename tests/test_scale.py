@@ -194,6 +194,26 @@ def test_nonlinear_progress_is_monotone_and_ends_at_one() -> None:
     assert np.allclose(res.dk, [0.0, 0.0], atol=5e-3)
 
 
+def test_nonlinear_leaves_the_callers_jacobian_alone_unless_owned() -> None:
+    rng = np.random.default_rng(10)
+    S = rng.standard_normal((120, 4))
+    y = S @ np.array([0.5, -1.0, 2.0, 0.1]) + rng.normal(0.0, 0.01, 120)
+    lay = ParameterLayout(names=("a", "b", "c", "d"), units=("mm",) * 4)
+    keep = S.copy()
+
+    def run(owned: bool) -> np.ndarray:
+        res = identify_nonlinear(
+            lambda p: y - S @ p, (lambda p: S.copy()) if owned else (lambda p: S), lay, np.full(120, 0.01),
+            ("mm",) * 120, np.zeros(4), jacobian_owned=owned,
+        )  # fmt: skip
+        return res.dk
+
+    shared, owned = run(False), run(True)
+    assert np.array_equal(S, keep)
+    assert np.allclose(shared, [0.5, -1.0, 2.0, 0.1], atol=0.01)
+    assert np.allclose(owned, shared, rtol=1e-12, atol=0.0)
+
+
 def _identify_peak(n: int, method: str) -> int:
     _, m = _data(n, seed=9)
     tracemalloc.start()

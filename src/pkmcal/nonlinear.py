@@ -186,6 +186,7 @@ def identify_nonlinear(
     max_evaluations: int | None = None,
     loss: str = "linear",
     progress: Callable[[float], None] | None = None,
+    jacobian_owned: bool = False,
 ) -> NonlinearIdentification:
     """Fit the exact model to the measurements by iterated weighted least squares.
 
@@ -212,6 +213,9 @@ def identify_nonlinear(
         Called with the fraction done, in [0, 1], after each residual evaluation and at the end (with
         1.0). The number of iterations is not known in advance, so the fraction before the end is an
         estimate (evaluations so far over those plus :data:`PROGRESS_EXPECTED` more); it never decreases.
+    jacobian_owned : bool
+        ``jacobian`` returns a new array at each call, which may be overwritten: then it is weighted in
+        place, which saves one (M, n) copy per evaluation. ``False`` (default): it is left alone.
 
     Notes
     -----
@@ -253,7 +257,9 @@ def identify_nonlinear(
         held = start.copy()
         held[list(free)] = dk[list(free)]
         dk = held
-        result = _fit(residual, jacobian, weight, dk, list(free), max_evaluations, loss, report)
+        result = _fit(
+            residual, jacobian, weight, dk, list(free), max_evaluations, loss, report, jacobian_owned
+        )
         evaluations += int(result.nfev)
         jacobians += int(result.njev or 0)
         if result.status <= 0:
@@ -339,10 +345,12 @@ def _fit(
     max_evaluations: int | None,
     loss: str = "linear",
     report: _Progress | None = None,
+    owned: bool = False,
 ) -> scipy.optimize.OptimizeResult:
     """One Levenberg-Marquardt run over the parameters ``idx``, the others held at ``dk``.
 
-    ``weight`` is the inverse noise standard deviation of each row.
+    ``weight`` is the inverse noise standard deviation of each row; ``owned``: the arrays ``jacobian``
+    returns may be overwritten.
     """
     held = dk.copy()
     every = idx == list(range(dk.size))
@@ -361,6 +369,9 @@ def _fit(
 
     def jac(p: FloatArray) -> FloatArray:
         J = jacobian(full(p))
+        if every and owned:
+            J *= neg_weight
+            return J
         if every:
             return np.multiply(J, neg_weight)  # one new array: the caller's is left alone
         sub = J[:, idx]  # already a copy: scale it in place
