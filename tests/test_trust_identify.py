@@ -255,6 +255,9 @@ def test_joint_frame_calibration_refuses_base_frame_compensation(robot: dict) ->
     # With the held parameters free the rotation is determined to degrees, not to the 0.002 deg of the
     # conditional std.
     assert min(fe["rotation_std_all_free_deg"]) > 0.05
+    rot = [p for p in fe["parameters"] if p["name"].startswith("frame_r")]
+    assert [p["std"] for p in rot] == fe["rotation_std_all_free_deg"]
+    assert all(p["std_given_held"] < 0.05 * p["std"] for p in rot)
     x = delta.forward_complete(robot["q"][:5], G).tcp
     with pytest.raises(PkmcalError, match="--accept-frame-shift"):
         joint.compensate(x)

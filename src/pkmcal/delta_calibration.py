@@ -254,7 +254,8 @@ class Calibration:
     def check_frame(self) -> None:
         """Raise unless this calibration's base frame is the robot's (see ``accept_frame_shift``)."""
         fe = self.info.get("frame_estimate") or {}
-        if fe.get("base_frame_determined", True) is False:
+        # Files written before "base_frame_determined" existed: a joint estimate is never determined.
+        if fe.get("base_frame_determined", fe.get("source") != "joint") is False:
             raise PkmcalError(
                 "this calibration cannot compensate targets given in the base frame: "
                 f"{fe.get('base_frame_reason') or 'its base frame was estimated with the geometry'}. "

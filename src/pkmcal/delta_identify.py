@@ -684,7 +684,7 @@ def _info(
             "rotation_std_all_free_deg": crb_rot,
             "base_from_tracker_rotation_deg": np.degrees(rotation_vector(T.R)).tolist(),
             "base_from_tracker_translation_mm": T.t.tolist(),
-            "parameters": [p for p in params if lay.names.index(p["name"]) >= n_model],
+            "parameters": _frame_parameters(params[n_model:], crb_rot),
         }
     out |= {
         "fixed": {n: v for n, v in spec.fix.items()},
@@ -756,6 +756,20 @@ def _combinations(base_names: tuple[str, ...], coeffs: dict[str, dict[str, float
                 sign = "-" if c < 0 else "+"
                 text += f" {sign} {other}" if abs(abs(c) - 1.0) < 1e-6 else f" {sign} {abs(c):.6g}*{other}"
             out[b] = text
+    return out
+
+
+def _frame_parameters(params: list[dict[str, Any]], crb_rot: list[float]) -> list[dict[str, Any]]:
+    """The frame's entries; an estimated rotation's ``std`` is the one with every identifiable parameter
+    free (``crb_rot``), the std given the held parameters is kept as ``std_given_held``."""
+    out = []
+    for p in params:
+        q = dict(p)
+        k = FRAME_LAYOUT.names.index(p["name"])
+        if crb_rot and k < 3 and p["std"] is not None:
+            q["std_given_held"] = p["std"]
+            q["std"] = crb_rot[k]
+        out.append(q)
     return out
 
 
