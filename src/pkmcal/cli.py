@@ -200,9 +200,16 @@ def _read_calibration_file(path: Path) -> dict[str, Any]:
 
 
 def _command_record() -> dict[str, Any]:
+    """Provenance written into every output file: version, command line and creation time (UTC)."""
+    from datetime import UTC, datetime
+
     from pkmcal import __version__
 
-    return {"pkmcal_version": __version__, "command": ["pkmcal", *sys.argv[1:]]}
+    return {
+        "pkmcal_version": __version__,
+        "command": ["pkmcal", *sys.argv[1:]],
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
 
 
 @app.command()
