@@ -10,18 +10,26 @@ over the workspace, measured with the stated noise (0.01 mm, 0.002 deg), identif
 nonlinear method. Per mode it records:
 
 * **Coverage of the 95 % intervals** ``value +- 1.96 std`` of the parameters the calibration file reports
-  as estimated. The truth of a base parameter that absorbs others is what the same estimator gives without
-  noise: the same robot and poses measured without noise, identified with the same free parameters and the
-  held ones at their noiseless first-order values (the reference fit). This is the value the estimate
-  tends to, the true error plus the combination it absorbs, to every order. Tracker-frame parameters are
-  compared as transforms (the increments refer to different initial frames). ``z = (value - truth) / std``;
-  coverage = fraction of ``|z| < 1.96`` over draws and parameters, with its binomial standard error (and one
-  from the spread over draws, which allows for the correlation of the parameters within a draw).
+  as estimated (the nonlinear fit's free set). The truth of a base parameter that absorbs others is what
+  the same estimator gives without noise: the same robot and poses measured without noise (and the exact
+  registration), identified with the same free parameters and the other parameters held. Two references
+  differ in the held values: ``same_held`` holds them where this calibration holds them (its first-order
+  values: the covariance is conditional on them, so this checks the covariance as stated);
+  ``noiseless_held`` holds them at their noiseless first-order values (so the noise of the held values
+  counts: this checks the parameters against the robot's own combination of errors). The tracker-frame
+  parameters are compared as transforms (their increments refer to different initial frames).
+  ``z = (value - truth) / std``; coverage = fraction of ``|z| < 1.96`` over draws and parameters, with its
+  binomial standard error and one from the spread over draws (which allows for the correlation of the
+  parameters within a draw); ``mean_z2`` (1 when the std is right), the per-parameter variance of z, and
+  the worst parameters.
 * **Predicted against achieved TCP accuracy**: the targets are the nominal TCP at 100 evaluation poses;
   the calibration compensates them (exact method) and the true robot is driven with the result. Achieved:
   RMS of the TCP error norm; predicted: ``sqrt(trace(S_b C S_b^T))`` at the compensated joints from the
   file's covariance (geometry parameters only, as ``pkmcal.delta_study.calibration_workspace_error``).
-  ``ratio`` = pooled achieved RMS / pooled predicted RMS, and the spread of the per-draw ratios.
+  ``ratio`` = pooled achieved RMS / pooled predicted RMS, and the spread of the per-draw ratios. A
+  calibration that refuses to compensate in the base frame (``tracker-joint``) is counted and compensated
+  with ``accept_frame_shift=True``.
+* **Warnings** of the calibration on these clean data (codes and how many draws had any), and sigma0.
 * **The cross-validation** (every ``--validate-every``-th draw, ``kfold:5``): pooled achieved RMS over
   predicted RMS of the held-out points.
 
@@ -92,6 +100,8 @@ class Draw:
     frame_rotation_error_deg: list[float] | None = None
     frame_rotation_z_true: list[float] | None = None
     warnings: tuple[str, ...] = ()
+    frame_rotation_z_true_all_free: list[float] | None = None
+    refused_by_default: bool = False
 
 
 def _tracker(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -152,11 +162,16 @@ def _predicted_ms(cal: Calibration, q_c: np.ndarray) -> float:
     return float(np.mean(sd**2))
 
 
-def _compensate(cal: Calibration, x: np.ndarray) -> np.ndarray:
-    kwargs: dict[str, Any] = {}
-    if "accept_frame_shift" in inspect.signature(cal.compensate).parameters:
-        kwargs["accept_frame_shift"] = True
-    return cal.compensate(x, **kwargs)
+def _compensate(cal: Calibration, x: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Compensated joints, and whether the calibration refuses to compensate without being told it may."""
+    if "accept_frame_shift" not in inspect.signature(cal.compensate).parameters:
+        return cal.compensate(x), False
+    try:
+        return cal.compensate(x), False
+    except PkmcalError as exc:
+        if "--accept-frame-shift" not in str(exc):
+            raise
+        return cal.compensate(x, accept_frame_shift=True), True
 
 
 def _z_scores(cal: Calibration, ref: Calibration, free: tuple[str, ...]) -> dict[str, float]:
@@ -180,7 +195,9 @@ def _z_scores(cal: Calibration, ref: Calibration, free: tuple[str, ...]) -> dict
     return out
 
 
-def one_draw(mode: str, rng: np.random.Generator, validate: bool) -> Draw:
+def one_draw(
+    mode: str, rng: np.random.Generator, validate: bool, registration_noise_mm: float = REGISTRATION_NOISE_MM
+) -> Draw:
     """Simulate, identify and check one calibration in ``mode``."""
     dk = random_errors(delta.COMPLETE_LAYOUT, ERROR_MM, ERROR_DEG, rng)
     q = workspace_joints(GEOMETRY, N_POSES, rng)
@@ -191,7 +208,7 @@ def one_draw(mode: str, rng: np.random.Generator, validate: bool) -> Draw:
         R, t = tracker
         true_frame = RigidTransform(R=R.T, t=-R.T @ t)
         pts = rng.uniform(-300.0, 300.0, (REGISTRATION_POINTS, 3))
-        measured = pts @ R.T + t + rng.normal(size=pts.shape) * REGISTRATION_NOISE_MM
+        measured = pts @ R.T + t + rng.normal(size=pts.shape) * registration_noise_mm
         registration, _ = fit_rigid(pts, measured)
     noisy = _measure(mode, dk, q, True, rng, tracker)
     clean = _measure(mode, dk, q, False, rng, tracker)
@@ -242,8 +259,11 @@ def one_draw(mode: str, rng: np.random.Generator, validate: bool) -> Draw:
         out.frame_rotation_z_true = [
             float(d_true[k] / est[n]["std"]) if n in free else float("nan") for k, n in enumerate(FRAME_ROT)
         ]
+        crb = cal.info["frame_estimate"].get("rotation_std_all_free_deg") or []
+        if len(crb) == 3:
+            out.frame_rotation_z_true_all_free = [float(d_true[k] / crb[k]) for k in range(3)]
     x = delta.forward_complete(q_eval, GEOMETRY).tcp
-    q_c = _compensate(cal, x)
+    q_c, out.refused_by_default = _compensate(cal, x)
     err = np.linalg.norm(delta.forward_complete(q_c, GEOMETRY, dk).tcp - x, axis=1)
     out.achieved_ms = float(np.mean(err**2))
     out.predicted_ms = _predicted_ms(cal, q_c)
@@ -301,6 +321,7 @@ def summarise(draws: list[Draw], failures: Counter[str], seconds: float) -> dict
     ratio = float(np.sqrt(A.mean() / P.mean()))
     per = np.sqrt(A / P)
     res["tcp"] = {
+        "draws_refused_without_accept_frame_shift": int(sum(d.refused_by_default for d in draws)),
         "achieved_rms_mm": float(np.sqrt(A.mean())),
         "predicted_rms_mm": float(np.sqrt(P.mean())),
         "ratio": ratio,
@@ -351,6 +372,14 @@ def summarise(draws: list[Draw], failures: Counter[str], seconds: float) -> dict
             "error_deg_max": float(fe.max()),
             "abs_z_median": float(np.nanmedian(zt)),
         }
+        za = [d.frame_rotation_z_true_all_free for d in draws if d.frame_rotation_z_true_all_free is not None]
+        if za:
+            # Against the std the file gives with every identifiable parameter free.
+            zaa = np.array(za)
+            res["frame_rotation_vs_true"]["all_free_std"] = {
+                "coverage": float(np.mean(np.abs(zaa) < Z95)),
+                "mean_z2": float(np.mean(zaa**2)),
+            }
     res["meets"] = {
         "tcp_within_10pct": bool(abs(ratio - 1) <= 0.10),
         "validation_within_10pct": bool(abs(res["validation"]["ratio"] - 1) <= 0.10) if vals else None,
@@ -358,7 +387,14 @@ def summarise(draws: list[Draw], failures: Counter[str], seconds: float) -> dict
     return res
 
 
-def run_mode(mode: str, draws: int, seed: int, validate_every: int, progress: bool = True) -> dict[str, Any]:
+def run_mode(
+    mode: str,
+    draws: int,
+    seed: int,
+    validate_every: int,
+    progress: bool = True,
+    registration_noise_mm: float = REGISTRATION_NOISE_MM,
+) -> dict[str, Any]:
     """Run ``draws`` calibrations of ``mode`` (seeded) and summarise them."""
     rng = np.random.default_rng([seed, MODES.index(mode)])
     out: list[Draw] = []
@@ -367,7 +403,7 @@ def run_mode(mode: str, draws: int, seed: int, validate_every: int, progress: bo
     for k in range(draws):
         validate = validate_every > 0 and k % validate_every == 0
         try:
-            out.append(one_draw(mode, rng, validate))
+            out.append(one_draw(mode, rng, validate, registration_noise_mm))
         except PkmcalError as exc:
             failures[str(exc)[:160]] += 1
         if progress and (k + 1) % 20 == 0:
@@ -383,6 +419,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--validate-every", type=int, default=5, help="cross-validate every N-th draw (0: never; default 5)"
     )
+    parser.add_argument(
+        "--registration-noise-mm",
+        type=float,
+        default=REGISTRATION_NOISE_MM,
+        help=f"noise of the registration points (default {REGISTRATION_NOISE_MM})",
+    )
     parser.add_argument("--out", type=Path, default=Path("bench/coverage.json"))
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
@@ -394,7 +436,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )
     results = {}
     for mode in modes:
-        r = run_mode(mode, args.draws, args.seed, args.validate_every, progress=not args.quiet)
+        r = run_mode(
+            mode,
+            args.draws,
+            args.seed,
+            args.validate_every,
+            progress=not args.quiet,
+            registration_noise_mm=args.registration_noise_mm,
+        )
         results[mode] = r
         if not args.quiet and "coverage" in r:
             c, d, t = r["coverage"]["same_held"], r["coverage"]["noiseless_held"], r["tcp"]
@@ -416,7 +465,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "evaluation_poses": N_EVAL,
             "errors": {"mm": ERROR_MM, "deg": ERROR_DEG},
             "noise": {"mm": NOISE_MM, "deg": NOISE_DEG},
-            "registration": {"points": REGISTRATION_POINTS, "noise_mm": REGISTRATION_NOISE_MM},
+            "registration": {"points": REGISTRATION_POINTS, "noise_mm": args.registration_noise_mm},
         },
         "modes": results,
     }
