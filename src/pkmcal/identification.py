@@ -530,7 +530,8 @@ def identify_linear(
         raise PkmcalError(f"row_units must have {S.shape[0]} entries, got {len(row_units)}")
     M, n = S.shape
     weight = _row_weights(M, row_sigma)
-    assert weight is not None  # row_sigma is required here
+    if weight is None:
+        raise PkmcalError("row_sigma is required: the measurement noise of each row")
     # One pass over the data: the factor of the weighted [S_G, dX_G] gives the identifiability (its first
     # n columns) and the least-squares solution on any set of columns (with its last column).
     Raug = triangular_factor(S, weight, rhs=y, name="S_G")
