@@ -1,3 +1,11 @@
-import matplotlib
+import os
+
+# The suite's linear algebra is many small QR and solves: one BLAS thread each is fastest, and on a loaded
+# 2-core machine multi-threaded OpenBLAS made them ~25x slower (identify_linear 11 ms -> 290 ms). Set before
+# NumPy is imported; CLI subprocesses inherit it. A value already set by the caller wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
