@@ -76,6 +76,21 @@ def test_a_small_blunder_is_found_on_a_robot_with_large_errors(registration: boo
     assert out["limit_sigma"] < 5.5 < out["poses"][0]["residual_sigma"]
 
 
+@pytest.mark.parametrize("seed", [103, 107])
+def test_a_gross_blunder_in_positions_only_is_found_by_the_second_search(seed: int) -> None:
+    # Positions only, tiny robot errors, a 5 mm blunder: the first-order fit about the nominal robot takes
+    # parameters of 10-36 mm and its limit was 250-1000 sigma (missed with 4 of 8 seeds, these two among
+    # them); the search linearised about the fit without the provisional set finds it, limit 5 sigma.
+    rng = np.random.default_rng(seed)
+    dk = random_errors(delta.COMPLETE_LAYOUT, 0.03, 0.003, rng)
+    m = simulate_measurements(G, dk, workspace_joints(G, 60, rng), 0.01, 0.002, rng, position_only=True)
+    assert m.position is not None
+    pos = m.position.copy()
+    pos[5] += [3.0, 0.0, 4.0]
+    cal = identify(G, replace(m, position=pos), method="first-order", validation=NO_VAL, sigma_mm=0.01)
+    assert [p["pose"] for p in cal.info["outliers"]["poses"]] == ["6"]
+
+
 def test_clean_data_verdict_ok_statuses_and_pose_residuals_in_mm(robot: dict) -> None:
     cal = identify(G, robot["meas"], validation=Validation("kfold", 4), **SIG)
     info = cal.info

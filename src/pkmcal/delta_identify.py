@@ -178,7 +178,6 @@ def identify(
     _check_nominal_assembles(geometry, m)
     try:
         fit, flagged, stats = _fit_with_outliers(spec, m, outliers, outlier_threshold)
-        keep = np.array([k for k in range(m.n_poses) if k not in flagged], dtype=int)
     except PkmcalError as exc:
         raise PkmcalError(f"{m.source}: {exc}{_metres_hint(geometry)}") from exc
     if outliers == "robust":
@@ -186,6 +185,7 @@ def identify(
         z = _pose_statistics(fit.problem, fit.final.residuals_after)
         flagged = _flag(z, outlier_threshold, _rows_per_pose(fit.problem))
         stats = z
+    keep = np.array([k for k in range(m.n_poses) if k not in flagged], dtype=int)
     info = _info(spec, m, fit, geometry, sigma_mm, sigma_deg)
     rpp = _rows_per_pose(fit.problem)
     info["outliers"] = {
@@ -225,21 +225,24 @@ def _fit_with_outliers(
     """The outlier search and the final fit.
 
     A first search linearised about the nominal robot gives a provisional set; the fit without it is the
-    linearisation point of a second search. The first-order fit about the nominal robot leaves the
-    linearisation error in the residuals (it grows with the robot's errors: with 1 mm errors the typical
-    pose was 5-6 sigma, so the limit was 27-31 sigma and a 0.3 mm blunder went unseen); about the fitted
-    robot the typical pose is at the noise and the limit is ``threshold`` sigma.
+    linearisation point of a second search, which starts without the provisional set. The first-order
+    fit about the nominal robot leaves the linearisation error in the residuals (it grows with the
+    robot's errors: with 1 mm errors the typical pose was 5-6 sigma, so the limit was 27-31 sigma and a
+    0.3 mm blunder went unseen); about the fitted robot the typical pose is at the noise and the limit is
+    ``threshold`` sigma.
     """
     flagged0, _ = _detect_outliers(spec, m, threshold)
     keep0 = np.array([k for k in range(m.n_poses) if k not in flagged0], dtype=int)
     fit0 = _solve(spec, m.subset(keep0) if flagged0 else m)
-    flagged, stats = _detect_outliers(spec, m, threshold, about=fit0)
+    flagged, stats = _detect_outliers(spec, m, threshold, about=fit0, start=frozenset(flagged0))
     keep = np.array([k for k in range(m.n_poses) if k not in flagged], dtype=int)
+    # The final fit starts from its own first-order solution (from fit0, a fit that kept out a gross
+    # blunder the final fit keeps, the nonlinear iterations diverged in our tests).
     if outliers == "robust":
-        return _solve(spec, m, loss="huber", warm=fit0), flagged, stats
+        return _solve(spec, m, loss="huber"), flagged, stats
     if outliers == "drop" and flagged:
-        return (fit0 if flagged == flagged0 else _solve(spec, m.subset(keep), warm=fit0)), flagged, stats
-    return (fit0 if not flagged0 else _solve(spec, m, warm=fit0)), flagged, stats
+        return (fit0 if flagged == flagged0 else _solve(spec, m.subset(keep))), flagged, stats
+    return (fit0 if not flagged0 else _solve(spec, m)), flagged, stats
 
 
 def _check_names(spec: _Spec) -> None:
@@ -459,26 +462,39 @@ def _flag(stat: FloatArray, threshold: float, rows_per_pose: int = 3) -> set[int
 
 
 def _detect_outliers(
-    spec: _Spec, m: Measurements, threshold: float, about: _Fit | None = None
+    spec: _Spec,
+    m: Measurements,
+    threshold: float,
+    about: _Fit | None = None,
+    start: frozenset[int] = frozenset(),
 ) -> tuple[set[int], FloatArray]:
     """Forward search with the first-order fit: drop the worst pose while it is far out, then recheck.
 
-    The first-order fits are linearised about the nominal robot, or about the solution of ``about``.
+    The first-order fits are linearised about the nominal robot, or about the solution of ``about``. The
+    search starts with the poses of ``start`` left out (a provisional set, so that a gross blunder does not
+    spoil the first fit); at the end those of them that are no longer far out are taken back once.
     Returns the flagged poses and every pose's statistic from the fit without the flagged ones.
     """
     first = replace(spec, method="first-order")
-    flagged: set[int] = set()
-    limit = int(MAX_OUTLIER_FRACTION * m.n_poses)
+    flagged: set[int] = set(start)
+    cap = int(MAX_OUTLIER_FRACTION * m.n_poses)
+    rechecked = False
+    full_problem, _, _ = _problem(spec, m)
+    rpp = _rows_per_pose(full_problem)
     while True:
         keep = np.array([k for k in range(m.n_poses) if k not in flagged], dtype=int)
         fit = _solve(first, m.subset(keep), about=about)
-        full_problem, _, _ = _problem(spec, m)
         stat = _pose_statistics(full_problem, full_problem.residual(fit.theta_for(full_problem)))
-        candidates = _flag(stat[keep], threshold, _rows_per_pose(full_problem))
-        if not candidates or len(flagged) >= limit:
+        candidates = _flag(stat[keep], threshold, rpp)
+        if candidates and len(flagged) < cap:
+            flagged.add(int(keep[max(candidates, key=lambda c: stat[keep][c])]))
+            continue
+        limit = threshold * _typical(stat[keep], rpp)
+        back = {k for k in flagged & start if stat[k] <= limit}
+        if not back or rechecked:
             return flagged, stat
-        worst = int(keep[max(candidates, key=lambda c: stat[keep][c])])
-        flagged.add(worst)
+        flagged -= back
+        rechecked = True
 
 
 def _validate(
