@@ -383,7 +383,10 @@ def triangular_factor(
             raise PkmcalError(f"{name} contains non-finite values")
         if row_weight is not None:
             rows *= row_weight[start:stop, None]
-        R = np.asarray(np.linalg.qr(block, mode="r"), dtype=float)
+        # SciPy's QR asks LAPACK for its blocked workspace: NumPy's takes a minimal one, which on a tall
+        # block with threaded BLAS was 10-30 times slower on this project's 2-core benchmark machine.
+        (full,) = scipy.linalg.qr(block, mode="r", overwrite_a=True, check_finite=False)
+        R = full[: min(full.shape)]
     return R
 
 
