@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    .venv/bin/python bench/bench_coverage.py --draws 300 --out bench/coverage.json
+    .venv/bin/python bench/bench_coverage.py --draws 200 --out bench/coverage.json   # ~1-6 s a draw
     .venv/bin/python bench/bench_coverage.py --draws 20 --modes full,positions      # a quick look
 
 Each draw is one simulated calibration: a robot with random errors (0.3 mm, 0.03 deg), 50 poses spread
