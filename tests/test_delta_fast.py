@@ -52,7 +52,7 @@ def test_batch_equals_loop(case: dict, backend: str) -> None:
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_errors_name_the_target(case: dict, backend: str) -> None:
     x = np.vstack([case["x"][:3], [[0.0, 0.0, -5000.0]]])
-    with pytest.raises(PkmcalError, match=r"target 3\b.*out of reach|out of reach.*target 3"):
+    with pytest.raises(PkmcalError, match=r"target 4\b.*out of reach|out of reach.*target 4"):
         delta_fast.compensate_approximate(x, G, case["dk"], backend=backend)
     with pytest.raises(PkmcalError, match="out of reach"):
         delta_fast.compensate_exact(x, G, case["dk"], backend=backend)

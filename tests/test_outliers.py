@@ -103,15 +103,12 @@ def test_positions_only_blunders_are_found() -> None:
     assert flagged(cal) == labels(bad)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="positions only, 60 poses: the first-order fit of a 5 mm blunder takes parameters of 10-36 mm; "
-    "the detection judges the poses by the exact model at that solution (median 160 sigma), so its limit "
-    "is 340-1000 sigma and the blunder is not flagged (its linearised residual is 24x the typical one); "
-    "measured: missed with 4 of 8 seeds (100-107), this is seed 103",
-)
-def test_positions_only_one_big_blunder_in_few_poses_is_found() -> None:
-    rng = np.random.default_rng(103)
+@pytest.mark.parametrize("seed", range(100, 108))
+def test_positions_only_one_big_blunder_in_few_poses_is_found(seed: int) -> None:
+    """A 5 mm blunder among 60 positions-only poses. The first-order fit about the nominal robot leaves the
+    poorly determined parameters at 10-36 mm and inflates every residual; the second search, linearised about
+    the fit without the provisional set, finds it (before that fix: missed with 4 of these 8 seeds)."""
+    rng = np.random.default_rng(seed)
     dk = small_errors(rng)
     m = simulate_measurements(
         G, dk, workspace_joints(G, 60, rng), SIGMA_MM, SIGMA_DEG, rng, position_only=True

@@ -556,12 +556,6 @@ def _read_calibration(path: Path) -> Any:
     return calibration_from_dict(_read_calibration_file(path), source=str(path))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known reader bugs outside this file's reach, reported to their owners: "
-    "cli._read_calibration_file lets a UnicodeDecodeError through; calibration_from_dict names no file "
-    "for an unknown model or parameter name, and accepts parameter values of 1e300",
-)
 @SETTINGS
 @given(calibration_texts())
 def test_calibration_json(workdir: Path, case: tuple[bytes, bool]) -> None:

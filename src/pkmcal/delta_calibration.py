@@ -321,33 +321,51 @@ class Calibration:
         return q
 
 
+#: Largest error value (mm or deg) a calibration file may hold: beyond it the file is damaged, not a robot.
+MAX_CALIBRATION_VALUE = 1e6
+
+
 def calibration_from_dict(data: dict[str, Any], source: str = "calibration") -> Calibration:
     """Read back a calibration file written by ``pkmcal identify`` (``pkmcal.delta_identify.identify``)."""
     from pkmcal.robotfile import robot_from_dict
 
     try:
         model = data["model"]
-        layout = layout_of(model)
-        robot = robot_from_dict(data["robot"], source=f"{source} (robot)")
+        robot_table = data["robot"]
         plist = data["parameters"]
     except KeyError as exc:
         raise PkmcalError(
             f"{source}: missing key {exc.args[0]!r} (is this a pkmcal calibration file?)"
         ) from None
+    if not isinstance(model, str) or model not in MODELS:
+        raise PkmcalError(f"{source}: model must be one of {', '.join(MODELS)}, got {model!r}")
+    layout = layout_of(model)
+    robot = robot_from_dict(robot_table, source=f"{source} (robot)")
     if not isinstance(plist, list):
         raise PkmcalError(f"{source}: 'parameters' must be a list")
-    values = {}
+    values: dict[str, float] = {}
     for k, p in enumerate(plist):
         try:
             name, value, unit = p["name"], p["value"], p["unit"]
         except (KeyError, TypeError):
             raise PkmcalError(f"{source}: parameters[{k}] needs name, value and unit") from None
-        if not isinstance(value, int | float) or not np.isfinite(value):
+        if not isinstance(name, str) or name not in layout.names:
+            raise PkmcalError(
+                f"{source}: parameters[{k}] has name {name!r}, which is not a parameter of the {model} model"
+            )
+        if name in values:
+            raise PkmcalError(f"{source}: parameter {name!r} is given twice (parameters[{k}])")
+        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
             raise PkmcalError(f"{source}: parameter {name!r} has value {value!r}, expected a finite number")
         i = layout.index(name)
         if unit != layout.display_units[i]:
             raise PkmcalError(
                 f"{source}: parameter {name!r} has unit {unit!r}, expected {layout.display_units[i]!r}"
+            )
+        if abs(value) > MAX_CALIBRATION_VALUE:
+            raise PkmcalError(
+                f"{source}: parameter {name!r} = {value!r} {unit} is not a plausible error "
+                f"(at most {MAX_CALIBRATION_VALUE:g} {unit} in size)"
             )
         values[name] = float(value)
     missing = [n for n in layout.names if n not in values]

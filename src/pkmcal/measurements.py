@@ -175,12 +175,24 @@ def _read_table(path: Path) -> _Table:
         raise PkmcalError(f"{path}, row {reader.line_num + 1}: not readable as CSV ({exc})") from None
     if not rows:
         raise PkmcalError(f"{path} is empty (expected a header line)")
+    for row, number in zip(rows, numbers, strict=True):
+        if any("\n" in c or "\r" in c for c in row):
+            _unmatched_quote(path, number)
     header = [h.strip() for h in rows[0]]
     _check_header(path, header)
     table = _Table(header, rows[1:], numbers[1:])
     for row, number in zip(table.data, table.rows, strict=True):
         _check_width(path, header, row, number)
     return table
+
+
+def _unmatched_quote(path: Path, row: int) -> None:
+    """Refuse a quoted cell that runs over the end of its line (an unmatched ``"``): both target readers,
+    whole-file and streamed, read a file line by line the same way."""
+    raise PkmcalError(
+        f'{path}, row {row}: a quote (") opens a cell that runs past the end of the line; pkmcal files have '
+        "one row per line: remove the quote or close it on the same line"
+    )
 
 
 def _check_header(path: Path, header: list[str]) -> None:
@@ -343,6 +355,8 @@ def _scan_chunk(p: Path, header: list[str], numbered: list[tuple[int, str]]) -> 
     _check_bytes(p, numbered)
     out = np.empty((len(numbered), 3))
     for k, (row_no, line) in enumerate(numbered):
+        if line.count('"') % 2:
+            _unmatched_quote(p, row_no)
         try:
             row = next(csv.reader([line]))
         except csv.Error as exc:

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
-from pkmcal.params import FloatArray, ParameterLayout
+from pkmcal.params import FloatArray, ParameterLayout, pose_error
 
 #: Complete parameters ``k_C``, eq. (39); also the order of the errors ``dk_C``, eq. (40).
 COMPLETE_LAYOUT = ParameterLayout(
@@ -187,9 +187,11 @@ def forward_complete(q: ArrayLike, geometry: PlanarGeometry, h: float) -> Planar
     if np.any(bad):
         k = int(np.argmax(bad))
         what = "cannot be assembled" if abs(c[k]) > 1.0 else "is singular (rod 2 aligned with B1 B2)"
-        raise PkmcalError(
+        raise pose_error(
             f"planar mechanism {what} at q = {np.degrees(qa[k]):.6g} deg "
-            f"(pose {k} of {n}; cos of the loop angle = {c[k]:.9g})"
+            f"({{pose}}; cos of the loop angle = {c[k]:.9g})",
+            k,
+            n,
         )
     psi = np.arctan2(D[:, 1], D[:, 0]) + np.arccos(c)
     alpha = np.angle(np.exp(1j * (psi - gamma_p)))
@@ -290,7 +292,12 @@ def sensitivity_complete(q: ArrayLike, geometry: PlanarGeometry, h: float) -> Fl
     cond = np.linalg.cond(JX)
     if np.any(~np.isfinite(cond) | (cond > 1e12)):
         k = int(np.argmax(~np.isfinite(cond) | (cond > 1e12)))
-        raise PkmcalError(f"J_X is singular at pose {k} (condition number {cond[k]:.3g})")
+        raise pose_error(
+            f"the planar mechanism is at a singular configuration at {{pose}} (the closure equations do "
+            f"not determine the plate pose: condition number {cond[k]:.3g})",
+            k,
+            cond.size,
+        )
     return np.linalg.solve(JX, JkC)
 
 
