@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from pkmcal import delta, identify
+from pkmcal.delta_calibration import random_errors, simulate_measurements, workspace_joints
 from pkmcal.delta_problem import RigidTransform, fit_rigid
+from pkmcal.delta_simplified import DeltaGeometry
+from pkmcal.delta_study import calibration_workspace_error
 from pkmcal.errors import PkmcalError
 from pkmcal.registration import (
     COVARIANCE_UNITS,
@@ -134,3 +140,29 @@ def test_refusals() -> None:
     del bad["covariance_units"], bad["rotation_about_mm"]
     with pytest.raises(PkmcalError, match="rotation_about_mm"):
         registration_tcp_variance(bad, np.zeros((1, 3)))
+
+
+def test_workspace_error_adds_the_registration_term() -> None:
+    """``after_sd_mm`` adds the registration's variance at the targets; without it, today's figure."""
+    g = DeltaGeometry()
+    rng = np.random.default_rng(7)
+    dk = random_errors(delta.COMPLETE_LAYOUT, 0.3, 0.03, rng)
+    m = simulate_measurements(g, dk, workspace_joints(g, 30, rng), 0.01, 0.002, rng)
+    cal = identify(g, m, method="first-order", sigma_mm=0.01, sigma_deg=0.002)
+    old = calibration_workspace_error(cal, n_targets=40)
+    truth, base, tracker = _setup()
+    T, r = fit_rigid(base, tracker)
+    reg = registration_info(rigid_fit_covariance(base, tracker, T, r, sigma_mm=SIGMA))
+    with_reg = replace(cal, info=cal.info | {"registration": {"file": "reg.csv", "points": 8} | reg})
+    new = calibration_workspace_error(with_reg, n_targets=40)
+    np.testing.assert_array_equal(new.targets, old.targets)
+    P = tcp_covariance_from_frame(reg["covariance"], old.targets, truth.t)
+    np.testing.assert_allclose(
+        new.after_sd_mm**2, old.after_sd_mm**2 + np.trace(P, axis1=1, axis2=2), rtol=1e-9
+    )
+    # The registration matters here (a tracker 1.5 m away, 8 points, 0.005 mm): it is not a rounding term.
+    assert np.mean(new.after_sd_mm**2) > 1.2 * np.mean(old.after_sd_mm**2)
+    no_cov = replace(cal, info=cal.info | {"registration": {"file": "reg.csv", "points": 8}})
+    np.testing.assert_array_equal(
+        calibration_workspace_error(no_cov, n_targets=40).after_sd_mm, old.after_sd_mm
+    )

@@ -26,6 +26,7 @@ from pkmcal.delta_simplified import DeltaGeometry
 from pkmcal.errors import PkmcalError
 from pkmcal.nonlinear import NOISELESS_SIGMA
 from pkmcal.params import FloatArray
+from pkmcal.registration import registration_tcp_variance
 
 #: Strategies compared, in plotting order. ``improved*``: the paper's method (first-order identification,
 #: approximated compensation); ``nonlinear*``: nonlinear identification and exact compensation.
@@ -294,6 +295,16 @@ def calibration_workspace_error(
 
     Parameters
     ----------
+    The predicted error after compensation (``after_sd_mm``) includes the uncertainty of the estimated
+    robot parameters (``info["covariance"]``, at the compensated joints) and, when the calibration records
+    it, that of the registration that defines its base frame (``info["registration"]["covariance"]``,
+    :func:`pkmcal.registration.registration_tcp_variance`, at the targets): the two are independent and
+    their variances add. It does not include the robot's repeatability, model errors beyond the
+    calibration's model, or the accuracy of the targets. Calibrations written before the registration's
+    covariance was recorded give the robot parameters' term only.
+
+    Parameters
+    ----------
     calibration : Calibration
         An identified robot, e.g. read back with :func:`pkmcal.delta_calibration.calibration_from_dict`;
         its ``info["covariance"]`` (parameters in display units) gives the prediction after compensation.
@@ -307,8 +318,8 @@ def calibration_workspace_error(
     Raises
     ------
     PkmcalError
-        If the covariance of the file does not match its parameters, or too few workspace joints are
-        within the robot's joint limits.
+        If the covariance of the file does not match its parameters, the registration's covariance is not
+        a 6x6 matrix in rad and mm, or too few workspace joints are within the robot's joint limits.
     """
     g = calibration.geometry
     lay = calibration.layout
@@ -343,4 +354,7 @@ def calibration_workspace_error(
     else:
         S = delta_simplified.sensitivity_classical(q_c, g, dk)[:, :, list(idx)]
         after = np.sqrt(np.maximum(np.einsum("nij,jk,nik->n", S, C, S), 0.0))
+    frame = registration_tcp_variance(calibration.info.get("registration"), x)
+    if frame is not None:
+        after = np.sqrt(after**2 + frame)
     return WorkspaceError(targets=x, before_mm=before, after_sd_mm=after, compensated=compensated)
