@@ -4,6 +4,7 @@ Every case runs the command line as a user does, on copies of one simulated data
 code and that every input is byte for byte what it was.
 """
 
+import json
 import os
 import shutil
 import subprocess
@@ -219,3 +220,21 @@ def test_version_and_choices_in_help() -> None:
         assert choice in proc.stdout, choice
     proc = run("identify", "--robot", "r", "--measurements", "m", "--out", "o", "--outliers", "keep")
     assert proc.returncode == 2 and "'keep' is not one of" in proc.stderr
+
+
+def test_strict_turns_warnings_into_exit_3_with_nothing_written(work: Path) -> None:
+    # The data were simulated with 0.01 mm noise: stating 0.002 mm makes sigma0 about 5, a warning.
+    args = [*identify_args(work, "c.json"), "--sigma-mm", "0.002", "--report", str(work / "r.html")]
+    before = snapshot(work)
+    proc = run(*args, "--strict")
+    assert proc.returncode == 3, proc.stderr
+    assert "sigma0" in proc.stdout and "strict: " in proc.stderr and "nothing written" in proc.stderr
+    assert snapshot(work) == before
+    proc = run(*args)
+    assert proc.returncode == 0, proc.stderr
+    lines = [ln for ln in proc.stdout.splitlines() if ln.strip()]
+    assert lines[-1].startswith("verdict: check: ") and "sigma0-high" in lines[-1]
+    assert "warning:" in proc.stdout
+    info = json.loads((work / "c.json").read_text())
+    assert info["verdict"] == lines[-1].removeprefix("verdict: ")
+    assert any(w["code"] == "sigma0-high" for w in info["warnings"])

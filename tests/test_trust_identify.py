@@ -303,7 +303,7 @@ def test_compensation_refuses_targets_above_the_base_or_outside_the_limits() -> 
     q = cal.compensate(x[:1], limited)
     assert np.all(np.degrees(q) > -40.0)
     for c in (cal, simple):
-        with pytest.raises(PkmcalError, match=r"target 1\).*q1 = .* deg, outside the robot's joint limits"):
+        with pytest.raises(PkmcalError, match=r"target 2\).*q1 = .* deg, outside the robot's joint limits"):
             c.compensate(x, limited)
 
 

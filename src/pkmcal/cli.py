@@ -497,26 +497,38 @@ def _print_calibration(info: dict[str, Any], out: Path | None, report: Path | No
     mode = "positions only" if info["position_only"] else "full pose"
     if info.get("measured") == "targets":
         mode = "plate targets"
+    params = info["parameters"]
+    # One status per parameter (docs/formats.md); files written before 0.2 have none: derive it.
+    status = {
+        p["name"]: p.get("status") or ("identified" if p["std"] is not None else "absorbed") for p in params
+    }
+    counts = {st: sum(1 for v in status.values() if v == st) for st in ("identified", "held", "absorbed")}
+    counts["excluded"] = sum(1 for v in status.values() if v == "excluded")
     console.print(
         f"[bold]{info['model']} model[/bold], {info['method']}, {mode}, {info['n_poses']} poses: "
-        f"rank {info['rank']} of {info['n_parameters']}, condition number {info['condition_number']:.3g}, "
-        f"sigma0 {info['sigma0']:.3g}",
+        f"rank {info['rank']} of {info['n_parameters']} "
+        f"({', '.join(f'{n} {st}' for st, n in counts.items() if n)}), "
+        f"condition number {info['condition_number']:.3g}, sigma0 {info['sigma0']:.3g}",
         highlight=False,
     )
-    table = Table(title="identified parameters (non-identifiable ones are absorbed into the base)")
+    table = Table(title="identified parameters (each stands for the combination shown, if any)")
     for col in ("parameter", "value", "std", "unit", "identified as"):
         table.add_column(col, justify="right" if col in ("value", "std") else "left")
     combos = info["combinations"]
-    for p in info["parameters"]:
-        if p["std"] is not None:
+    for p in params:
+        if status[p["name"]] == "identified" and p["std"] is not None:
             table.add_row(
                 p["name"], f"{p['value']:.5g}", f"{p['std']:.2g}", p["unit"], combos.get(p["name"], "")
             )
     console.print(table)
-    if info["unidentifiable"]:
-        console.print(
-            f"not identifiable from these data: {', '.join(info['unidentifiable'])}", highlight=False
-        )
+    for st, text in (
+        ("held", "held at their first-order value (identifiable, but determined worse than 1 mm / 0.1 deg)"),
+        ("absorbed", "absorbed (not identifiable from these data; carried by the identified ones)"),
+        ("excluded", "excluded by you (--fix, or outside --only)"),
+    ):
+        names = [n for n, v in status.items() if v == st]
+        if names:
+            console.print(f"{text}: {', '.join(names)}", highlight=False)
     for when in ("before", "after"):
         r = info["residuals"][when]
         text = (
@@ -530,17 +542,16 @@ def _print_calibration(info: dict[str, Any], out: Path | None, report: Path | No
         nl = info["nonlinear"]
         c = nl["convergence"]
         console.print(
-            f"nonlinear fit: {nl['n_free']} parameters free ({len(nl['held'])} held at their first-order "
-            f"value), {c['evaluations']} evaluations in {c['outer_iterations']} round(s), "
-            f"cost {c['cost']:.6g}: {c['message']}",
+            f"nonlinear fit on the exact model: {nl['n_free']} parameters, {c['evaluations']} evaluations in "
+            f"{c['outer_iterations']} round(s), cost {c['cost']:.6g}: {c['message']}",
             highlight=False,
         )
     flagged = info.get("outliers", {}).get("poses", [])
     if flagged:
         mode = info["outliers"]["mode"]
-        names = ", ".join(f"{o['pose']} ({o['residual_sigma']:.3g} sigma)" for o in flagged)
+        listed = ", ".join(f"{o['pose']} ({o['residual_sigma']:.3g} sigma)" for o in flagged)
         action = {"flag": "kept in the fit", "drop": "left out of the fit", "robust": "down-weighted"}[mode]
-        console.print(f"[bold yellow]outlier poses[/bold yellow] ({action}): {names}", highlight=False)
+        console.print(f"[bold yellow]outlier poses[/bold yellow] ({action}): {listed}", highlight=False)
     v = info.get("validation", {})
     if "achieved_rms_mm" in v:
         console.print(
@@ -604,7 +615,9 @@ def compensate(
     data = _read_calibration_file(calibration)
     cal = calibration_from_dict(data, source=str(calibration))
     cal.check_robot(geometry)
-    kwargs: dict[str, Any] = {"accept_frame_shift": True} if accept_frame_shift else {}
+    if not accept_frame_shift:
+        cal.check_frame()  # once, before any target: the refusal names --accept-frame-shift
+    kwargs: dict[str, Any] = {"accept_frame_shift": True}  # checked above
     verdict = str(data.get("verdict") or "")
     if verdict and not verdict.startswith("ok"):
         err_console.print(

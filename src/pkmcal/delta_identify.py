@@ -214,7 +214,7 @@ def identify(
     )
     warnings = sanity_warnings(spec, m, fit, info)
     info["warnings"] = warnings
-    info["verdict"] = verdict(warnings)
+    info["verdict"] = verdict(warnings, validated="achieved_rms_mm" in info["validation"])
     dk = fit.theta[: fit.problem.model_layout.size]
     return Calibration(model=model, geometry=geometry, dk=dk, identification=fit.final, info=info)
 
@@ -1138,9 +1138,14 @@ def sanity_warnings(spec: _Spec, m: Measurements, fit: _Fit, info: Mapping[str, 
     return [w for w in found if w is not None]
 
 
-def verdict(warnings: Sequence[Warning]) -> str:
-    """One line: ``ok: ...`` without warnings, else ``check: N warnings (codes)``."""
+def verdict(warnings: Sequence[Warning], validated: bool = True) -> str:
+    """One line: ``ok: ...`` without warnings, else ``check: N warnings (codes)``.
+
+    ``validated``: whether a validation on unseen poses ran (the ``ok`` line says what was checked).
+    """
     if not warnings:
-        return "ok: fit consistent with the stated noise, validation agrees"
+        if validated:
+            return "ok: fit consistent with the stated noise, validation agrees"
+        return "ok: fit consistent with the stated noise (not validated on unseen poses)"
     codes = ", ".join(w["code"] for w in warnings)
     return f"check: {len(warnings)} warning{'s' if len(warnings) > 1 else ''} ({codes})"
