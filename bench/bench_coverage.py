@@ -25,7 +25,10 @@ nonlinear method. Per mode it records:
 * **Predicted against achieved TCP accuracy**: the targets are the nominal TCP at 100 evaluation poses;
   the calibration compensates them (exact method) and the true robot is driven with the result. Achieved:
   RMS of the TCP error norm; predicted: ``sqrt(trace(S_b C S_b^T))`` at the compensated joints from the
-  file's covariance (geometry parameters only, as ``pkmcal.delta_study.calibration_workspace_error``).
+  file's covariance (geometry parameters only), plus, in ``tracker-registration``, the registration's own
+  variance at the targets (``pkmcal.registration``: its covariance goes into ``info["registration"]`` as the
+  CLI writes it, the point noise estimated from the 8 points' residuals), as
+  ``pkmcal.delta_study.calibration_workspace_error`` does.
   ``ratio`` = pooled achieved RMS / pooled predicted RMS, and the spread of the per-draw ratios. A
   calibration that refuses to compensate in the base frame (``tracker-joint``) is counted and compensated
   with ``accept_frame_shift=True``.
@@ -69,6 +72,11 @@ from pkmcal.delta_calibration import (  # noqa: E402
 )
 from pkmcal.delta_problem import RigidTransform, fit_rigid  # noqa: E402
 from pkmcal.delta_simplified import DeltaGeometry  # noqa: E402
+from pkmcal.registration import (  # noqa: E402
+    registration_info,
+    registration_tcp_variance,
+    rigid_fit_covariance,
+)
 from pkmcal.rotations import rotation_matrix, rotation_vector  # noqa: E402
 
 MODES = ("full", "positions", "targets", "tracker-registration", "tracker-joint")
@@ -148,8 +156,9 @@ def _frame_transform(cal: Calibration) -> RigidTransform:
     return RigidTransform(R=R, t=np.asarray(fe["base_from_tracker_translation_mm"], dtype=float))
 
 
-def _predicted_ms(cal: Calibration, q_c: np.ndarray) -> float:
-    """Mean over targets of the predicted TCP error variance, from the file's covariance (robot only)."""
+def _predicted_ms(cal: Calibration, q_c: np.ndarray, x: np.ndarray) -> float:
+    """Mean over targets ``x`` of the predicted TCP error variance: the file's covariance (robot only) at
+    the compensated joints ``q_c``, plus the registration's when the file has it."""
     lay = cal.layout
     cov = cal.info["covariance"]
     names = list(cov["parameters"])
@@ -159,7 +168,9 @@ def _predicted_ms(cal: Calibration, q_c: np.ndarray) -> float:
     scale = lay.display_scale()[list(idx)]
     C = matrix[np.ix_(keep, keep)] / np.outer(scale, scale)
     sd = tcp_standard_deviation(delta.DeltaModel(cal.geometry), q_c, cal.dk, idx, C)
-    return float(np.mean(sd**2))
+    # The registration's own error, when the file records it (as calibration_workspace_error adds it).
+    reg = registration_tcp_variance(cal.info.get("registration"), x)
+    return float(np.mean(sd**2 + (0.0 if reg is None else reg)))
 
 
 def _compensate(cal: Calibration, x: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -204,12 +215,19 @@ def one_draw(
     q_eval = workspace_joints(GEOMETRY, N_EVAL, rng)
     tracker = _tracker(rng) if mode.startswith("tracker") else None
     registration = true_frame = None
+    reg_info: dict[str, Any] | None = None
     if tracker is not None:
         R, t = tracker
         true_frame = RigidTransform(R=R.T, t=-R.T @ t)
         pts = rng.uniform(-300.0, 300.0, (REGISTRATION_POINTS, 3))
         measured = pts @ R.T + t + rng.normal(size=pts.shape) * registration_noise_mm
-        registration, _ = fit_rigid(pts, measured)
+        registration, res = fit_rigid(pts, measured)
+        # What the CLI records: the registration's covariance, its point noise estimated from the residuals.
+        reg_info = {
+            "points": int(res.size),
+            "residual_rms_mm": float(np.sqrt(np.mean(res**2))),
+            **registration_info(rigid_fit_covariance(pts, measured, registration, res)),
+        }
     noisy = _measure(mode, dk, q, True, rng, tracker)
     clean = _measure(mode, dk, q, False, rng, tracker)
     sig: dict[str, Any] = {"sigma_mm": NOISE_MM, "sigma_deg": NOISE_DEG}
@@ -220,6 +238,8 @@ def one_draw(
         **sig,
         **_frame_kwargs(mode, registration),
     )
+    if reg_info is not None and mode == "tracker-registration":
+        cal.info["registration"] = reg_info
     # Two references, both without noise and with the exact registration, the same free set, and the
     # held parameters (a) at the values this calibration holds them at, (b) at their noiseless first-order
     # values (the same first-order base as this calibration).
@@ -266,7 +286,7 @@ def one_draw(
     q_c, out.refused_by_default = _compensate(cal, x)
     err = np.linalg.norm(delta.forward_complete(q_c, GEOMETRY, dk).tcp - x, axis=1)
     out.achieved_ms = float(np.mean(err**2))
-    out.predicted_ms = _predicted_ms(cal, q_c)
+    out.predicted_ms = _predicted_ms(cal, q_c, x)
     v = cal.info["validation"]
     if validate and "achieved_rms_mm" in v:
         out.validation = (float(v["achieved_rms_mm"]), float(v["predicted_rms_mm"]))
