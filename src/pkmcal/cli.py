@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Annotated, Any, Literal
@@ -267,10 +267,20 @@ def simulate(
                 geometry.target(t)
             except PkmcalError as exc:
                 raise PkmcalError(f"--plate-targets: {exc}") from exc
-    with console.status(f"simulating {poses} poses...") if poses >= 10_000 else _nothing():
-        q = delta_calibration.workspace_joints(geometry, poses, rng)
+    with _progress_bar(f"simulating {poses} poses", poses >= 10_000) as progress:
+        half = (lambda f: progress(0.5 * f)) if progress else None
+        rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
+        q = delta_calibration.workspace_joints(geometry, poses, rng, progress=half)
         meas = delta_calibration.simulate_measurements(
-            geometry, dk, q, noise_mm, noise_deg, rng, position_only=position_only, targets=names
+            geometry,
+            dk,
+            q,
+            noise_mm,
+            noise_deg,
+            rng,
+            position_only=position_only,
+            targets=names,
+            progress=rest,
         )
     lay = delta.COMPLETE_LAYOUT
     shown = lay.to_display(dk)
@@ -299,8 +309,25 @@ def simulate(
 
 
 @contextmanager
-def _nothing() -> Iterator[None]:
-    yield
+def _progress_bar(what: str, show: bool) -> Iterator[Callable[[float], None] | None]:
+    """A Rich progress bar on stderr for a long step that reports fractions in [0, 1] (none when
+    ``show`` is false or stderr is not a terminal)."""
+    if not show or not err_console.is_terminal:
+        yield None
+        return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f} %"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task(what, total=1.0)
+        yield lambda f: bar.update(task, completed=f)
 
 
 def _parse_assignments(items: list[str], option: str, with_std: bool) -> dict[str, Any]:
@@ -396,6 +423,7 @@ def identify_cmd(
     from pkmcal.delta_problem import fit_rigid
     from pkmcal.files import check_paths, output_batch, write_json
     from pkmcal.measurements import read_measurements, read_registration
+    from pkmcal.registration import registration_info, rigid_fit_covariance
     from pkmcal.robotfile import load_robot
 
     check_paths(
@@ -419,6 +447,8 @@ def identify_cmd(
         base_pts, tracker_pts = read_registration(registration)
         try:
             reg, res = fit_rigid(base_pts, tracker_pts)
+            # Its own uncertainty (point noise from the fit's residuals) enters the predicted TCP accuracy.
+            reg_cov = rigid_fit_covariance(base_pts, tracker_pts, reg, res)
         except PkmcalError as exc:
             raise PkmcalError(f"{registration}: {exc}") from exc
         reg_info = {
@@ -427,24 +457,27 @@ def identify_cmd(
             "residual_rms_mm": float(np.sqrt(np.mean(res**2))),
             "residual_max_mm": float(np.max(res)),
             "residuals_mm": res.tolist(),
+            **registration_info(reg_cov),
         }
-    cal = delta_identify.identify(
-        geometry,
-        meas,
-        model=model,
-        method=method,
-        sigma_mm=sigma_mm,
-        sigma_deg=sigma_deg,
-        frame=frame,
-        registration=reg,
-        fix=fixed,
-        priors=priors,
-        only=subset,
-        outliers=outliers,
-        outlier_threshold=outlier_threshold,
-        validation=validation,
-        max_evaluations=max_evaluations,
-    )
+    with _progress_bar(f"identifying from {meas.n_poses} poses", meas.n_poses >= 2000) as progress:
+        cal = delta_identify.identify(
+            geometry,
+            meas,
+            model=model,
+            method=method,
+            sigma_mm=sigma_mm,
+            sigma_deg=sigma_deg,
+            frame=frame,
+            registration=reg,
+            fix=fixed,
+            priors=priors,
+            only=subset,
+            outliers=outliers,
+            outlier_threshold=outlier_threshold,
+            validation=validation,
+            max_evaluations=max_evaluations,
+            progress=progress,
+        )
     info = dict(cal.info) | _command_record()
     if reg_info is not None:
         info["registration"] = reg_info

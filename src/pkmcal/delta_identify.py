@@ -7,8 +7,8 @@ returns a :class:`pkmcal.delta_calibration.Calibration` whose ``info`` is the ca
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -95,6 +95,7 @@ def identify(
     outlier_threshold: float = DEFAULT_OUTLIER_THRESHOLD,
     validation: Validation | None = None,
     max_evaluations: int | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> Calibration:
     """Identify the errors of a Delta from measurements.
 
@@ -130,6 +131,9 @@ def identify(
         Cross-validation on poses not used for the fit (``kfold:5`` by default; ``none`` to skip).
     max_evaluations : int, optional
         Residual evaluations allowed to each nonlinear run.
+    progress : callable, optional
+        Called with the fraction done, in [0, 1] and never decreasing, as the fits and validation folds
+        advance (for a progress bar; library code never prints).
 
     Returns
     -------
@@ -176,8 +180,11 @@ def identify(
     )
     _check_names(spec)
     _check_nominal_assembles(geometry, m)
+    stages = _Stages(progress)
+    spec = replace(spec, stages=stages)
     try:
-        fit, flagged, stats = _fit_with_outliers(spec, m, outliers, outlier_threshold)
+        fit_spec = spec.in_span(0.0, _FIT_SHARE)
+        fit, flagged, stats = _fit_with_outliers(fit_spec, m, outliers, outlier_threshold)
     except PkmcalError as exc:
         raise PkmcalError(f"{m.source}: {exc}{_metres_hint(geometry)}") from exc
     if outliers == "robust":
@@ -214,6 +221,7 @@ def identify(
     )
     warnings = sanity_warnings(spec, m, fit, info)
     info["warnings"] = warnings
+    stages.report(1.0)
     info["verdict"] = verdict(warnings, validated="achieved_rms_mm" in info["validation"])
     dk = fit.theta[: fit.problem.model_layout.size]
     return Calibration(model=model, geometry=geometry, dk=dk, identification=fit.final, info=info)
@@ -290,6 +298,36 @@ class _Spec:
     priors: dict[str, tuple[float, float]]
     only: tuple[str, ...] | None
     max_evaluations: int | None
+    #: Progress of the whole identification, and the span of it the current nonlinear fits report into.
+    stages: _Stages | None = field(default=None, compare=False)
+    progress: Callable[[float], None] | None = field(default=None, compare=False)
+
+    def in_span(self, start: float, stop: float) -> _Spec:
+        """This spec with its nonlinear fits reporting into ``[start, stop]`` of the whole progress."""
+        if self.stages is None:
+            return self
+        return replace(self, progress=self.stages.span(start, stop))
+
+
+class _Stages:
+    """Monotone progress of an identification from the fractions its steps report (see ``progress``)."""
+
+    def __init__(self, callback: Callable[[float], None] | None) -> None:
+        self._callback = callback
+        self._done = 0.0
+
+    def span(self, start: float, stop: float) -> Callable[[float], None]:
+        """A callback taking a step's own fraction in [0, 1] to ``[start, stop]`` of the whole."""
+        return lambda f: self.report(start + (stop - start) * min(max(f, 0.0), 1.0))
+
+    def report(self, fraction: float) -> None:
+        if self._callback is not None and fraction > self._done:
+            self._done = fraction
+            self._callback(fraction)
+
+
+#: Shares of the whole progress: outlier search and main fit, then the validation folds.
+_FIT_SHARE = 0.4
 
 
 @dataclass(frozen=True)
@@ -407,8 +445,12 @@ def _solve(
     def residual(p: FloatArray) -> FloatArray:
         return problem.residual(embed(p))
 
+    every_column = len(idx) == problem.layout.size
+
     def jacobian(p: FloatArray) -> FloatArray:
-        return problem.jacobian(embed(p))[:, idx]
+        # A fresh array at every call (the nonlinear fit may weight it in place: jacobian_owned).
+        J = problem.jacobian(embed(p))
+        return J if every_column else J[:, idx]
 
     p0: FloatArray = np.zeros(len(idx)) if about is None else about.theta_for(problem)[idx]
     linear = identify_linear(jacobian(p0), residual(p0), sub, sig, units)
@@ -425,7 +467,16 @@ def _solve(
         p = warm.theta_for(problem)[idx]
     if spec.method == "nonlinear":
         final = identify_nonlinear(
-            residual, jacobian, sub, sig, units, p, max_evaluations=spec.max_evaluations, loss=loss
+            residual,
+            jacobian,
+            sub,
+            sig,
+            units,
+            p,
+            max_evaluations=spec.max_evaluations,
+            loss=loss,
+            progress=spec.progress,
+            jacobian_owned=True,
         )
         p = final.full_vector()
     return _Fit(problem, allowed, start, linear, final, embed(p), problem.frame)
@@ -532,9 +583,11 @@ def _validate(
     achieved: list[FloatArray] = []
     model_var: list[FloatArray] = []
     labels: list[str] = []
-    for train, test in pairs:
+    share = (1.0 - _FIT_SHARE) / len(pairs)
+    for k, (train, test) in enumerate(pairs):
+        fold_spec = spec.in_span(_FIT_SHARE + k * share, _FIT_SHARE + (k + 1) * share)
         try:
-            fit = _solve(spec, m.subset(train), loss=loss, warm=whole)
+            fit = _solve(fold_spec, m.subset(train), loss=loss, warm=whole)
         except PkmcalError as exc:
             return {
                 "kind": val.kind,
