@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from pkmcal import delta
 from pkmcal.delta_calibration import workspace_joints
@@ -134,7 +135,12 @@ def test_full_pose_round_trip_and_tool_change(simulated: dict[str, Path]) -> Non
     assert all(not p["identifiable"] for p in info["parameters"] if p["status"] == "absorbed")
     assert all((p["std"] is not None) == (p["status"] == "identified") for p in info["parameters"])
     assert info["verdict"].startswith("ok:") and info["warnings"] == []
-    assert 0.7 < info["sigma0"] < 1.5
+    # sigma0^2 * dof is chi-square with dof = equations - free parameters when the stated noise is right:
+    # the window holds with probability 1 - 1e-4 (about [0.85, 1.16] at 318 degrees of freedom); a 25 %
+    # weighting error moves sigma0 by 25 % and fails it.
+    dof = info["n_equations"] - info["nonlinear"]["n_free"]
+    lo, hi = np.sqrt(scipy.stats.chi2.ppf([5e-5, 1 - 5e-5], dof) / dof)
+    assert lo < info["sigma0"] < hi
     assert (
         info["residuals"]["after"]["position_rms_mm"] < 0.015 < info["residuals"]["before"]["position_rms_mm"]
     )
@@ -165,19 +171,18 @@ def test_methods_are_chosen_and_recorded(simulated: dict[str, Path]) -> None:
     )
     info = json.loads(first.read_text())
     assert info["method"] == "first-order" and "nonlinear" not in info
-    nonlinear = d / "calib.json"
-    if not nonlinear.exists():
-        ok(
-            "identify",
-            "--validate",
-            "none",
-            "--robot",
-            simulated["robot"],
-            "--measurements",
-            simulated["meas"],
-            "--out",
-            nonlinear,
-        )
+    nonlinear = d / "calib_methods.json"  # its own file: no test depends on another's leftovers
+    ok(
+        "identify",
+        "--validate",
+        "none",
+        "--robot",
+        simulated["robot"],
+        "--measurements",
+        simulated["meas"],
+        "--out",
+        nonlinear,
+    )
     info = json.loads(nonlinear.read_text())
     assert info["method"] == "nonlinear" and info["nonlinear"]["convergence"]["status"] >= 1
     assert len(info["covariance"]["parameters"]) == info["nonlinear"]["n_free"]
@@ -211,7 +216,7 @@ def test_methods_are_chosen_and_recorded(simulated: dict[str, Path]) -> None:
         "--targets",
         targets,
         "--out",
-        d / "j.csv",
+        d / "j_magic.csv",
         "--method",
         "magic",
     )
