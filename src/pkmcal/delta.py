@@ -30,7 +30,7 @@ from pkmcal import rodplate
 from pkmcal.delta_simplified import DeltaGeometry, chain_frames
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout, as_points, pose_error
-from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector, skew
+from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector
 
 #: Rods in the paper's order: (chain, rod) = (1,1), (1,2), (2,1), (2,2), (3,1), (3,2).
 RODS = ((1, 1), (1, 2), (2, 1), (2, 2), (3, 1), (3, 2))
@@ -133,7 +133,7 @@ def _arm_rotations(q: FloatArray, p: DeltaParts) -> FloatArray:
         ],
         axis=-2,
     )
-    return np.einsum("iab,ibc,nicd->niad", p.Rbeta, p.Pmat, Q)
+    return np.matmul(p.Rbeta @ p.Pmat, Q)
 
 
 _EX = np.array([1.0, 0.0, 0.0])
@@ -155,8 +155,8 @@ def rod_ends(q: FloatArray, p: DeltaParts) -> tuple[FloatArray, FloatArray]:
         ``dA_ij / dq_k`` (non-zero only for ``k = i``).
     """
     Rarm = _arm_rotations(q, p)[:, ROD_CHAIN]  # (N, 6, 3, 3)
-    A = p.P[ROD_CHAIN] + np.einsum("nmij,mj->nmi", Rarm, p.a)
-    dA_own = np.einsum("nmij,mj->nmi", Rarm, np.cross(_EX, p.a))
+    A = p.P[ROD_CHAIN] + np.matmul(Rarm, p.a[:, :, None])[..., 0]
+    dA_own = np.matmul(Rarm, np.cross(_EX, p.a)[:, :, None])[..., 0]
     dA = np.zeros((*A.shape, 3))
     dA[:, np.arange(N_RODS), :, ROD_CHAIN] = dA_own.transpose(1, 0, 2)
     return A, dA
@@ -302,7 +302,11 @@ def inverse_complete(
 
 
 def constraint_jacobians(
-    q: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike | None = None
+    q: ArrayLike,
+    geometry: DeltaGeometry,
+    dk: ArrayLike | None = None,
+    *,
+    pose: DeltaPose | None = None,
 ) -> tuple[FloatArray, FloatArray, DeltaPose]:
     """``J_X`` and ``J_kC`` of eq. (17), ``J_X dX = J_kC dk_C``, exact at any geometry.
 
@@ -318,6 +322,16 @@ def constraint_jacobians(
     Note the sign of the ``dbp`` block: eq. (12) prints ``+A_ijB_ij^T``; finite differences of the exact
     model give ``-`` for a plate point error added to ``b_ij``.
 
+    Parameters
+    ----------
+    q : array_like, shape (N, 3)
+        Joint values (rad).
+    geometry : DeltaGeometry
+    dk : array_like, shape (51,), optional
+    pose : DeltaPose, optional
+        The forward solution :func:`forward_complete` gave for these ``q``, ``geometry`` and ``dk``, when
+        the caller already has it (it is not solved again).
+
     Returns
     -------
     J_X : ndarray, shape (N, 6, 6)
@@ -325,7 +339,8 @@ def constraint_jacobians(
     pose : DeltaPose
         The forward solution at which they were evaluated.
     """
-    pose = forward_complete(q, geometry, dk)
+    if pose is None:
+        pose = forward_complete(q, geometry, dk)
     p = parts(geometry, dk)
     qa = pose.q
     n = qa.shape[0]
@@ -337,14 +352,15 @@ def constraint_jacobians(
     Jk = np.zeros((n, N_RODS, COMPLETE_LAYOUT.size))
     rods = np.arange(N_RODS)
     base = rods * _ROD_BLOCK
-    Jbp = -np.einsum("nmi,nij->nmj", e, pose.R)
-    Ja = np.einsum("nmi,nmij->nmj", e, Rarm)
+    Jbp = -np.matmul(e, pose.R)
+    Ja = np.matmul(e[:, :, None, :], Rarm)[:, :, 0, :]
     for c in range(3):
         Jk[:, rods, base + c] = Jbp[:, :, c]
         Jk[:, rods, base + 3 + c] = Ja[:, :, c]
     Jk[:, rods, base + 6] = p.lengths
     Jl = left_jacobian(p.beta)[ROD_CHAIN]  # (6, 3, 3)
-    Jb = -np.einsum("nmi,nmij,mjk->nmk", e, skew(A - p.P[ROD_CHAIN]), Jl)
+    # e^T [v]x = (e x v)^T
+    Jb = -np.matmul(np.cross(e, A - p.P[ROD_CHAIN])[:, :, None, :], Jl)[:, :, 0, :]
     for m_, i in enumerate(ROD_CHAIN):
         Jk[:, m_, _BETA0 + 3 * i : _BETA0 + 3 * i + 3] = Jb[:, m_, :]
     return JX, Jk, pose

@@ -427,8 +427,9 @@ def _solve(
 ) -> _Fit:
     """First-order identification, then (nonlinear method) the exact fit.
 
-    With ``warm`` (a fit of the same robot on more poses), the nonlinear fit starts from its solution; the
-    first-order step still provides the identifiability record. With ``about`` (a fit of the same robot),
+    With ``warm`` (a fit of the same robot on more poses), the nonlinear fit starts from its solution and
+    there is no first-order step (the fit's ``linear`` is then its nonlinear result: the validation folds,
+    the only users, need the final fit alone). With ``about`` (a fit of the same robot),
     the first-order step is linearised about its solution instead of the nominal robot (one Gauss-Newton
     step from there: the outlier search uses it, free of the linearisation error of the nominal start).
     """
@@ -452,19 +453,23 @@ def _solve(
         J = problem.jacobian(embed(p))
         return J if every_column else J[:, idx]
 
-    p0: FloatArray = np.zeros(len(idx)) if about is None else about.theta_for(problem)[idx]
-    linear = identify_linear(jacobian(p0), residual(p0), sub, sig, units)
-    final: LinearIdentification = linear
-    p: FloatArray = p0 + linear.full_vector()
-    try:
-        residual(p)
-    except PkmcalError as exc:
-        raise PkmcalError(
-            f"the first-order solution is not a robot that can reach the measured poses ({exc}); the data do "
-            "not fit this robot: check the units (degrees, mm), the frame and the robot file"
-        ) from exc
+    linear: LinearIdentification | None = None
+    p: FloatArray
     if warm is not None and spec.method == "nonlinear":
+        # The nonlinear fit starts from the warm solution: a first-order step would be discarded.
         p = warm.theta_for(problem)[idx]
+    else:
+        p0: FloatArray = np.zeros(len(idx)) if about is None else about.theta_for(problem)[idx]
+        linear = identify_linear(jacobian(p0), residual(p0), sub, sig, units)
+        p = p0 + linear.full_vector()
+        try:
+            residual(p)
+        except PkmcalError as exc:
+            raise PkmcalError(
+                f"the first-order solution is not a robot that can reach the measured poses ({exc}); the "
+                "data do not fit this robot: check the units (degrees, mm), the frame and the robot file"
+            ) from exc
+    final: LinearIdentification | None = linear
     if spec.method == "nonlinear":
         final = identify_nonlinear(
             residual,
@@ -479,7 +484,8 @@ def _solve(
             jacobian_owned=True,
         )
         p = final.full_vector()
-    return _Fit(problem, allowed, start, linear, final, embed(p), problem.frame)
+    assert final is not None
+    return _Fit(problem, allowed, start, final if linear is None else linear, final, embed(p), problem.frame)
 
 
 def _pose_statistics(problem: DeltaProblem, residuals: FloatArray) -> FloatArray:

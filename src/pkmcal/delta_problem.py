@@ -134,6 +134,11 @@ class DeltaProblem:
     sigma_mm: float
     sigma_rad: float
     priors: dict[int, Prior] = field(default_factory=dict)
+    #: The last forward solution of the complete model, keyed by the errors it was solved at: the
+    #: least-squares fit asks for the Jacobian at the parameters whose residual it has just evaluated.
+    _forward_cache: dict[bytes, delta.DeltaPose] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     @property
     def model_layout(self) -> ParameterLayout:
@@ -199,7 +204,7 @@ class DeltaProblem:
             op = delta_simplified.forward_simplified(q, replace(self.geometry, tcp=(0.0, 0.0, 0.0)), dk)
             parts.append((meas_base - (op[pose] + tools)).ravel())
         else:
-            sol = delta.forward_complete(q, replace(self.geometry, tcp=(0.0, 0.0, 0.0)), dk)
+            sol = self._forward(dk)
             pred = sol.tcp[pose] + np.einsum("pij,pj->pi", sol.R[pose], tools)
             parts.append((meas_base - pred).ravel())
             if self.use_orientation:
@@ -207,6 +212,16 @@ class DeltaProblem:
         th = self.layout.check_vector(theta, "parameter vector")
         parts.append(np.array([self.priors[j].value - th[j] for j in self.priors]))
         return np.concatenate(parts)
+
+    def _forward(self, dk: FloatArray) -> delta.DeltaPose:
+        """Complete forward solution (tool at the plate origin) at errors ``dk``, reused when repeated."""
+        key = np.ascontiguousarray(dk, dtype=float).tobytes()
+        sol = self._forward_cache.get(key)
+        if sol is None:
+            sol = delta.forward_complete(self.measurements.q, replace(self.geometry, tcp=(0.0, 0.0, 0.0)), dk)
+            self._forward_cache.clear()
+            self._forward_cache[key] = sol
+        return sol
 
     def _orientation_residual(self, R_pred: FloatArray, T: RigidTransform | None) -> FloatArray:
         Rm = self._measured_rotation(slice(None), T)
@@ -288,7 +303,13 @@ class DeltaProblem:
             S = delta_simplified.sensitivity_classical(q[a:b], g0, dk)
             pts[mine, :, :nk] = S if sequential else S[local]
             return
-        JX, Jk, sol = delta.constraint_jacobians(q[a:b], g0, dk)
+        known = self._forward_cache.get(np.ascontiguousarray(dk, dtype=float).tobytes())
+        pose_ab = None
+        if known is not None:
+            pose_ab = delta.DeltaPose(
+                tcp=known.tcp[a:b], R=known.R[a:b], q=known.q[a:b], iterations=known.iterations[a:b]
+            )
+        JX, Jk, sol = delta.constraint_jacobians(q[a:b], g0, dk, pose=pose_ab)
         S0 = np.linalg.solve(JX, Jk)
         del Jk
         Rt = np.einsum("pij,pj->pi", sol.R[local], tools[mine])

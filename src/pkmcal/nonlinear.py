@@ -239,9 +239,17 @@ def identify_nonlinear(
     M = before.size
     evaluations = jacobians = 0
 
+    # The Jacobian of the last factor and where it was evaluated: the next least-squares run starts there
+    # and asks for it first (handed over, not copied, so that the memory stays one Jacobian plus the
+    # copy ``least_squares`` makes).
+    last: list[tuple[FloatArray, FloatArray]] = []
+
     def factor(at: FloatArray) -> FloatArray:
-        """Triangular factor of the weighted Jacobian at ``at`` (the (M, n) matrix is not kept)."""
-        return triangular_factor(jacobian(at), weight, name="the Jacobian")
+        """Triangular factor of the weighted Jacobian at ``at`` (the (M, n) matrix is kept in ``last``)."""
+        J = jacobian(at)
+        last.clear()
+        last.append((at.copy(), J))
+        return triangular_factor(J, weight, name="the Jacobian")
 
     W = factor(dk)
     free = select_free(W, layout, lim, priority=priority, tol=tol)
@@ -258,8 +266,9 @@ def identify_nonlinear(
         held[list(free)] = dk[list(free)]
         dk = held
         result = _fit(
-            residual, jacobian, weight, dk, list(free), max_evaluations, loss, report, jacobian_owned
+            residual, jacobian, weight, dk, list(free), max_evaluations, loss, report, jacobian_owned, last
         )
+        last.clear()
         evaluations += int(result.nfev)
         jacobians += int(result.njev or 0)
         if result.status <= 0:
@@ -273,6 +282,7 @@ def identify_nonlinear(
         if rounds >= MONOTONE_AFTER:
             new_free = tuple(j for j in new_free if j in free)
         if new_free == free:
+            last.clear()
             break
         free = new_free
     else:
@@ -346,11 +356,13 @@ def _fit(
     loss: str = "linear",
     report: _Progress | None = None,
     owned: bool = False,
+    known: list[tuple[FloatArray, FloatArray]] | None = None,
 ) -> scipy.optimize.OptimizeResult:
     """One Levenberg-Marquardt run over the parameters ``idx``, the others held at ``dk``.
 
     ``weight`` is the inverse noise standard deviation of each row; ``owned``: the arrays ``jacobian``
-    returns may be overwritten.
+    returns may be overwritten; ``known``: at most one ``(point, jacobian(point))`` already evaluated,
+    used (once, then emptied) when the run asks for the Jacobian at that point.
     """
     held = dk.copy()
     every = idx == list(range(dk.size))
@@ -368,7 +380,14 @@ def _fit(
         return r
 
     def jac(p: FloatArray) -> FloatArray:
-        J = jacobian(full(p))
+        at = full(p)
+        if known and np.array_equal(known[0][0], at):
+            J = known[0][1]
+            known.clear()
+        else:
+            if known is not None:
+                known.clear()
+            J = jacobian(at)
         if every and owned:
             J *= neg_weight
             return J

@@ -38,7 +38,7 @@ SINGULAR_COND = 1e12
 
 def plate_points(C: FloatArray, R: FloatArray, b: FloatArray, t: FloatArray) -> FloatArray:
     """Plate-side rod ends ``B_k = C + R (b_k - t)``, shape ``(N, m, 3)``."""
-    return C[:, None, :] + np.einsum("nij,mj->nmi", R, b - t)
+    return C[:, None, :] + np.matmul(b - t, np.swapaxes(R, -1, -2))
 
 
 def pose_jacobian(A: FloatArray, B: FloatArray, C: FloatArray) -> FloatArray:
