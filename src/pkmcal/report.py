@@ -186,11 +186,21 @@ def _pose_width(n: int) -> float:
     return min(max(7.0, 0.16 * n + 2.0), _MAX_WIDTH_IN)
 
 
-def _pose_figure(
-    labels: list[str], before: FloatArray, after: FloatArray, flagged: set[str], limit: float | None
+def _pose_bars(
+    labels: list[str],
+    before: FloatArray,
+    after: FloatArray,
+    flagged: set[str],
+    *,
+    height: float,
+    ylabel: str,
+    title: str,
+    lines: Sequence[tuple[float, str, str, float, str]] = (),
 ) -> Figure:
+    """Bars of a per-pose quantity before and after identification (flagged poses in red), with optional
+    horizontal reference ``lines`` given as ``(y, colour, style, width, label)``."""
     n = len(labels)
-    fig = Figure(figsize=(_pose_width(n), 4.6), layout="constrained")
+    fig = Figure(figsize=(_pose_width(n), height), layout="constrained")
     ax = fig.add_subplot()
     x = np.arange(n)
     bad = np.array([s in flagged for s in labels], dtype=bool)
@@ -198,9 +208,8 @@ def _pose_figure(
     ax.bar(x[~bad] + 0.2, after[~bad], 0.4, color="tab:blue", label="after identification")
     if bad.any():
         ax.bar(x[bad] + 0.2, after[bad], 0.4, color="tab:red", label="after, flagged as outlier")
-    ax.axhline(1.0, color="k", ls="--", lw=0.9, label="1 σ (residual = stated noise)")
-    if limit is not None:
-        ax.axhline(limit, color="tab:red", ls=":", lw=1.3, label=f"outlier threshold ≈ {limit:.3g} σ")
+    for y, colour, style, width, label in lines:
+        ax.axhline(y, color=colour, ls=style, lw=width, label=label)
     if np.any(np.concatenate([before, after]) > 0):
         ax.set_yscale("log")
     step = max(1, math.ceil(n / 64))
@@ -209,11 +218,29 @@ def _pose_figure(
         if tick.get_text() in flagged:
             tick.set_color("tab:red")
     ax.set_xlabel("pose label (flagged poses in red)")
-    ax.set_ylabel("RMS standardised residual (σ, log scale)")
-    ax.set_title("Residual of each pose before and after identification, in units of the stated noise")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.grid(True, axis="y", which="both", alpha=0.3)
     fig.legend(loc="outside lower center", ncols=3, fontsize=9)
     return fig
+
+
+def _pose_figure(
+    labels: list[str], before: FloatArray, after: FloatArray, flagged: set[str], limit: float | None
+) -> Figure:
+    lines = [(1.0, "k", "--", 0.9, "1 σ (residual = stated noise)")]
+    if limit is not None:
+        lines.append((limit, "tab:red", ":", 1.3, f"outlier threshold ≈ {limit:.3g} σ"))
+    return _pose_bars(
+        labels,
+        before,
+        after,
+        flagged,
+        height=4.6,
+        ylabel="RMS standardised residual (σ, log scale)",
+        title="Residual of each pose before and after identification, in units of the stated noise",
+        lines=lines,
+    )
 
 
 def _histogram_figure(cal: Mapping[str, Any], after: FloatArray) -> Figure:
@@ -456,28 +483,15 @@ def _pose_mm(cal: Mapping[str, Any], n: int) -> tuple[FloatArray, FloatArray] | 
 
 
 def _pose_mm_figure(labels: list[str], before: FloatArray, after: FloatArray, flagged: set[str]) -> Figure:
-    n = len(labels)
-    fig = Figure(figsize=(_pose_width(n), 4.4), layout="constrained")
-    ax = fig.add_subplot()
-    x = np.arange(n)
-    bad = np.array([s in flagged for s in labels], dtype=bool)
-    ax.bar(x - 0.2, before, 0.4, color="0.7", label="before identification")
-    ax.bar(x[~bad] + 0.2, after[~bad], 0.4, color="tab:blue", label="after identification")
-    if bad.any():
-        ax.bar(x[bad] + 0.2, after[bad], 0.4, color="tab:red", label="after, flagged as outlier")
-    if np.any(np.concatenate([before, after]) > 0):
-        ax.set_yscale("log")
-    step = max(1, math.ceil(n / 64))
-    ax.set_xticks(x[::step], labels[::step], rotation=90, fontsize=7.5)
-    for tick in ax.get_xticklabels():
-        if tick.get_text() in flagged:
-            tick.set_color("tab:red")
-    ax.set_xlabel("pose label (flagged poses in red)")
-    ax.set_ylabel("RMS position residual (mm, log scale)")
-    ax.set_title("Position residual of each pose in millimetres (RMS over the pose's measured points)")
-    ax.grid(True, axis="y", which="both", alpha=0.3)
-    fig.legend(loc="outside lower center", ncols=3, fontsize=9)
-    return fig
+    return _pose_bars(
+        labels,
+        before,
+        after,
+        flagged,
+        height=4.4,
+        ylabel="RMS position residual (mm, log scale)",
+        title="Position residual of each pose in millimetres (RMS over the pose's measured points)",
+    )
 
 
 def _pose_table(
