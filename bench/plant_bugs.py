@@ -49,8 +49,8 @@ MUTANTS = (
         "least-bad-first",
         "the outlier forward search drops the least bad candidate first instead of the worst",
         "src/pkmcal/delta_identify.py",
-        "worst = int(keep[max(candidates, key=lambda c: stat[keep][c])])",
-        "worst = int(keep[min(candidates, key=lambda c: stat[keep][c])])",
+        "flagged.add(int(keep[max(candidates, key=lambda c: stat[keep][c])]))",
+        "flagged.add(int(keep[min(candidates, key=lambda c: stat[keep][c])]))",
         ("tests/test_outliers.py",),
     ),
     Mutant(
