@@ -237,3 +237,50 @@ def test_identify_memory_grows_linearly() -> None:
     assert 2.0 < b / a < 5.0
     # Per-pose cost: a few copies of the Jacobian's 2.4 kB per full pose, not tens.
     assert b / (4 * small) < 8 * 6 * 51 * 8
+
+
+def _rod_problem(n: int, seed: int) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    dk = dc.random_errors(delta.COMPLETE_LAYOUT, 0.3, 0.05, rng)
+    q = dc.workspace_joints(GEOMETRY, n, rng)
+    p = delta.parts(GEOMETRY, dk)
+    A, _ = delta.rod_ends(q, p)
+    x0 = delta_simplified.forward_simplified(q, GEOMETRY, delta.virtual_rod_errors(GEOMETRY, dk))
+    return A, p.b, p.lengths, p.tool, x0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_compiled_forward_equals_the_numpy_newton(seed: int) -> None:
+    from pkmcal import rodplate
+
+    A, b, lengths, tool, x0 = _rod_problem(3000, seed)
+    R0 = np.broadcast_to(np.eye(3), (x0.shape[0], 3, 3))
+    ref = rodplate.solve_forward(A, b, lengths, tool, x0, R0, compiled=False)
+    fast = rodplate.solve_forward(A, b, lengths, tool, x0, R0, compiled=True)
+    assert np.array_equal(fast.iterations, ref.iterations)
+    assert np.max(np.abs(fast.C - ref.C)) < 1e-11  # both close the rods to 1e-10 mm
+    assert np.max(np.abs(fast.R - ref.R)) < 1e-13
+    # Every rod length is met to the tolerance by the compiled solution itself.
+    B = rodplate.plate_points(fast.C, fast.R, b, tool)
+    assert np.max(np.abs(np.linalg.norm(B - A, axis=-1) - lengths)) <= rodplate.DEFAULT_TOL_MM
+
+
+@pytest.mark.parametrize("case", ["singular", "not converged"])
+def test_compiled_forward_reports_failures_as_the_numpy_newton(case: str) -> None:
+    from pkmcal import rodplate
+
+    A, b, lengths, tool, x0 = _rod_problem(50, 3)
+    R0 = np.broadcast_to(np.eye(3), (x0.shape[0], 3, 3))
+    kw: dict[str, int] = {}
+    if case == "singular":
+        # Pose 8 starts closed with every rod vertical: the rod equations cannot move the plate sideways.
+        A = A.copy()
+        A[7] = x0[7] + (b - tool) + lengths[:, None] * np.array([0.0, 0.0, 1.0])
+    else:
+        kw = {"max_iter": 1}
+    messages = []
+    for compiled in (False, True):
+        with pytest.raises(PkmcalError) as err:
+            rodplate.solve_forward(A, b, lengths, tool, x0, R0, compiled=compiled, **kw)  # type: ignore[arg-type]
+        messages.append(str(err.value))
+    assert messages[0] == messages[1]

@@ -126,10 +126,14 @@ def solve_forward(
     *,
     tol: float = DEFAULT_TOL_MM,
     max_iter: int = DEFAULT_MAX_ITER,
+    compiled: bool = True,
 ) -> PlatePose:
     """Complete forward position relationship: the plate pose that closes every rod, by Newton.
 
     Each pose iterates until ``max_k ||B_k - A_k| - l_k| <= tol``; converged poses drop out of the batch.
+    With six rods and ``compiled`` the iteration runs in the compiled kernel
+    :func:`pkmcal.delta_kernels.forward_newton` (one pose per loop, the same steps); should any pose fail
+    there, the NumPy iteration below, the reference, runs the whole batch again and reports it.
 
     Parameters
     ----------
@@ -149,6 +153,28 @@ def solve_forward(
     PkmcalError
         At a singular pose, or where Newton has not converged after ``max_iter`` iterations.
     """
+    if compiled and A.ndim == 3 and A.shape[1] == 6 and b.shape == (6, 3):
+        from pkmcal import delta_kernels
+
+        N = A.shape[0]
+        Ck, Rk = np.empty((N, 3)), np.empty((N, 3, 3))
+        it_k, status = np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64)
+        delta_kernels.forward_newton(
+            np.ascontiguousarray(A, dtype=float),
+            np.ascontiguousarray(b - t, dtype=float),
+            np.ascontiguousarray(lengths, dtype=float),
+            np.ascontiguousarray(C0, dtype=float),
+            np.ascontiguousarray(R0, dtype=float),
+            float(tol),
+            int(max_iter),
+            float(SINGULAR_COND),
+            Ck,
+            Rk,
+            it_k,
+            status,
+        )
+        if np.all(status == delta_kernels.OK):
+            return PlatePose(C=Ck, R=Rk, iterations=it_k.astype(int))
     C = C0.astype(float, copy=True)
     R = R0.astype(float, copy=True)
     n = C.shape[0]
