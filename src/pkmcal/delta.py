@@ -139,6 +139,11 @@ def _arm_rotations(q: FloatArray, p: DeltaParts) -> FloatArray:
 _EX = np.array([1.0, 0.0, 0.0])
 
 
+def _rod_points(Rarm: FloatArray, p: DeltaParts) -> FloatArray:
+    """``A_ij = P_i + Rot(dbeta_i) R_i(q_i) a_ij`` from the per-rod arm rotations ``Rarm`` (N, 6, 3, 3)."""
+    return p.P[ROD_CHAIN] + np.matmul(Rarm, p.a[:, :, None])[..., 0]
+
+
 def rod_ends(q: FloatArray, p: DeltaParts) -> tuple[FloatArray, FloatArray]:
     """Base-side rod ends ``A_ij`` and their joint derivatives.
 
@@ -155,7 +160,7 @@ def rod_ends(q: FloatArray, p: DeltaParts) -> tuple[FloatArray, FloatArray]:
         ``dA_ij / dq_k`` (non-zero only for ``k = i``).
     """
     Rarm = _arm_rotations(q, p)[:, ROD_CHAIN]  # (N, 6, 3, 3)
-    A = p.P[ROD_CHAIN] + np.matmul(Rarm, p.a[:, :, None])[..., 0]
+    A = _rod_points(Rarm, p)
     dA_own = np.matmul(Rarm, np.cross(_EX, p.a)[:, :, None])[..., 0]
     dA = np.zeros((*A.shape, 3))
     dA[:, np.arange(N_RODS), :, ROD_CHAIN] = dA_own.transpose(1, 0, 2)
@@ -254,7 +259,7 @@ def forward_complete(
     qa = as_points(q, "joint values q")
     p = parts(geometry, dk)
     x0 = simplified.forward_simplified(qa, geometry, virtual_rod_errors(geometry, dk))
-    A, _ = rod_ends(qa, p)
+    A = _rod_points(_arm_rotations(qa, p)[:, ROD_CHAIN], p)
     R0 = np.broadcast_to(np.eye(3), (qa.shape[0], 3, 3))
     sol = rodplate.solve_forward(A, p.b, p.lengths, p.tool, x0, R0, tol=tol)
     return DeltaPose(tcp=sol.C, R=sol.R, q=qa, iterations=sol.iterations)
@@ -344,11 +349,11 @@ def constraint_jacobians(
     p = parts(geometry, dk)
     qa = pose.q
     n = qa.shape[0]
-    A, _ = rod_ends(qa, p)
+    Rarm = _arm_rotations(qa, p)[:, ROD_CHAIN]
+    A = _rod_points(Rarm, p)
     B = rodplate.plate_points(pose.tcp, pose.R, p.b, p.tool)
     e = B - A
     JX = rodplate.pose_jacobian(A, B, pose.tcp)
-    Rarm = _arm_rotations(qa, p)[:, ROD_CHAIN]
     Jk = np.zeros((n, N_RODS, COMPLETE_LAYOUT.size))
     rods = np.arange(N_RODS)
     base = rods * _ROD_BLOCK

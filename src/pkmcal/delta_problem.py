@@ -310,7 +310,10 @@ class DeltaProblem:
                 tcp=known.tcp[a:b], R=known.R[a:b], q=known.q[a:b], iterations=known.iterations[a:b]
             )
         JX, Jk, sol = delta.constraint_jacobians(q[a:b], g0, dk, pose=pose_ab)
-        S0 = np.linalg.solve(JX, Jk)
+        # J_X passed the forward solution's condition test (in the workspace its condition number is a few
+        # hundred): its inverse times J_kC has the error of a solve (of the order of the condition number
+        # times the rounding), at a fifth of the time.
+        S0 = np.linalg.inv(JX) @ Jk
         del Jk
         Rt = np.einsum("pij,pj->pi", sol.R[local], tools[mine])
         if sequential:
