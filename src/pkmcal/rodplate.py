@@ -34,6 +34,9 @@ DEFAULT_TOL_MM = 1e-10
 DEFAULT_MAX_ITER = 30
 #: Condition number above which the 6 x 6 Newton matrix is taken as singular.
 SINGULAR_COND = 1e12
+#: Poses from which :func:`solve_forward` uses the compiled kernel by default (its first compilation,
+#: without a writable cache, takes seconds: worth it only for large batches).
+COMPILED_FROM = 2000
 
 
 def plate_points(C: FloatArray, R: FloatArray, b: FloatArray, t: FloatArray) -> FloatArray:
@@ -126,14 +129,16 @@ def solve_forward(
     *,
     tol: float = DEFAULT_TOL_MM,
     max_iter: int = DEFAULT_MAX_ITER,
-    compiled: bool = True,
+    compiled: bool | None = None,
 ) -> PlatePose:
     """Complete forward position relationship: the plate pose that closes every rod, by Newton.
 
     Each pose iterates until ``max_k ||B_k - A_k| - l_k| <= tol``; converged poses drop out of the batch.
     With six rods and ``compiled`` the iteration runs in the compiled kernel
     :func:`pkmcal.delta_kernels.forward_newton` (one pose per loop, the same steps); should any pose fail
-    there, the NumPy iteration below, the reference, runs the whole batch again and reports it.
+    there, the NumPy iteration below, the reference, runs the whole batch again and reports it. By default
+    (``compiled=None``) the kernel serves batches from :data:`COMPILED_FROM` poses, so that small problems
+    never wait for its first compilation.
 
     Parameters
     ----------
@@ -153,6 +158,8 @@ def solve_forward(
     PkmcalError
         At a singular pose, or where Newton has not converged after ``max_iter`` iterations.
     """
+    if compiled is None:
+        compiled = A.shape[0] >= COMPILED_FROM
     if compiled and A.ndim == 3 and A.shape[1] == 6 and b.shape == (6, 3):
         from pkmcal import delta_kernels
 
