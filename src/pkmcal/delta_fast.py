@@ -69,14 +69,20 @@ def inverse_simplified_nominal(x: FloatArray, g: DeltaGeometry) -> tuple[FloatAr
     ratio = K / rho
     if np.any(np.abs(ratio) > 1.0):
         k, i = (int(m) for m in np.argwhere(np.abs(ratio) > 1.0)[0])
-        raise PkmcalError(f"target x = {x[k].tolist()} mm (target {k + 1}) is out of reach of chain {i + 1}")
+        raise PkmcalError(f"{_where(x, k)} is out of reach of chain {i + 1}")
     q = np.arctan2(b, a) + np.arccos(ratio)
     q = (q + np.pi) % (2.0 * np.pi) - np.pi
     return q, c, np.stack([np.cos(q), np.sin(q)], axis=-1)
 
 
+def _nth(k: int, n: int) -> str:
+    """Target ``k`` (0-based) of a batch of ``n``, numbered from 1; a batch of one is just the target."""
+    return "the target" if n == 1 else f"target {k + 1}"
+
+
 def _where(x: FloatArray, k: int) -> str:
-    return f"target x = {x[k].tolist()} mm (target {k + 1})"
+    where = "" if x.shape[0] == 1 else f" ({_nth(k, x.shape[0])})"
+    return f"target x = {x[k].tolist()} mm{where}"
 
 
 def check_targets(x: FloatArray, g: DeltaGeometry, what: str) -> None:
@@ -156,7 +162,7 @@ def _raise_status(status: np.ndarray, x: FloatArray, what: str) -> None:
         K.SINGULAR: "is at a singular pose",
         K.NOT_CONVERGED: "did not converge (the target may be out of reach)",
     }[int(status[k])]
-    raise PkmcalError(f"{what}: target x = {x[k].tolist()} mm (target {k + 1}) {why}")
+    raise PkmcalError(f"{what}: {_where(x, k)} {why}")
 
 
 def compensate_approximate(
@@ -252,8 +258,8 @@ def _solve6(J: FloatArray, rhs: FloatArray, what: str) -> FloatArray:
     if np.any(~(det > _DET_MIN)):
         k = int(np.argmax(~(det > _DET_MIN)))
         raise PkmcalError(
-            f"{what}: target {k + 1} is at a singular pose of the robot (the rods' directions are nearly "
-            f"dependent: |det| {det[k]:.3g})"
+            f"{what}: {_nth(k, det.shape[0])} is at a singular pose of the robot (the rods' directions are "
+            f"nearly dependent: |det| {det[k]:.3g})"
         )
     return np.linalg.solve(Jn, (rhs / rows[..., 0])[..., None])[..., 0]
 
