@@ -26,9 +26,10 @@ nonlinear method. Per mode it records:
   the calibration compensates them (exact method) and the true robot is driven with the result. Achieved:
   RMS of the TCP error norm; predicted: ``sqrt(trace(S_b C S_b^T))`` at the compensated joints from the
   file's covariance (geometry parameters only), plus, in ``tracker-registration``, the registration's own
-  variance at the targets (``pkmcal.registration``: its covariance goes into ``info["registration"]`` as the
+  variance at the targets (``pkmcal.identification.registration``: its covariance goes into
+  ``info["registration"]`` as the
   CLI writes it, the point noise estimated from the 8 points' residuals), as
-  ``pkmcal.delta_study.calibration_workspace_error`` does.
+  ``pkmcal.studies.rotary_delta.calibration_workspace_error`` does.
   ``ratio`` = pooled achieved RMS / pooled predicted RMS, and the spread of the per-draw ratios. A
   calibration that refuses to compensate in the base frame (``tracker-joint``) is counted and compensated
   with ``accept_frame_shift=True``.
@@ -63,20 +64,22 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from pkmcal import PkmcalError, Validation, delta, identify, tcp_standard_deviation  # noqa: E402
-from pkmcal.delta_calibration import (  # noqa: E402
+from pkmcal import PkmcalError, Validation, identify, tcp_standard_deviation  # noqa: E402
+from pkmcal.identification.calibration import (  # noqa: E402
     Calibration,
     random_errors,
     simulate_measurements,
     workspace_joints,
 )
-from pkmcal.delta_problem import RigidTransform, fit_rigid  # noqa: E402
-from pkmcal.delta_simplified import DeltaGeometry  # noqa: E402
-from pkmcal.registration import (  # noqa: E402
+from pkmcal.identification.problem import RigidTransform, fit_rigid  # noqa: E402
+from pkmcal.identification.registration import (  # noqa: E402
     registration_info,
     registration_tcp_variance,
     rigid_fit_covariance,
 )
+from pkmcal.robots.rotary_delta import RotaryDeltaComplete  # noqa: E402
+from pkmcal.robots.rotary_delta import complete as delta  # noqa: E402
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry  # noqa: E402
 from pkmcal.rotations import rotation_matrix, rotation_vector  # noqa: E402
 
 MODES = ("full", "positions", "targets", "tracker-registration", "tracker-joint")
@@ -167,7 +170,7 @@ def _predicted_ms(cal: Calibration, q_c: np.ndarray, x: np.ndarray) -> float:
     idx = tuple(lay.index(names[k]) for k in keep)
     scale = lay.display_scale()[list(idx)]
     C = matrix[np.ix_(keep, keep)] / np.outer(scale, scale)
-    sd = tcp_standard_deviation(delta.DeltaModel(cal.geometry), q_c, cal.dk, idx, C)
+    sd = tcp_standard_deviation(RotaryDeltaComplete.from_geometry(cal.geometry), q_c, cal.dk, idx, C)
     # The registration's own error, when the file records it (as calibration_workspace_error adds it).
     reg = registration_tcp_variance(cal.info.get("registration"), x)
     return float(np.mean(sd**2 + (0.0 if reg is None else reg)))

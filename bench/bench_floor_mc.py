@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pkmcal.planar_study import PlanarStudyConfig, monte_carlo_floor
+from pkmcal.studies.planar import PlanarStudyConfig, monte_carlo_floor
 
 
 def main() -> None:

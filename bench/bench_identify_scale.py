@@ -6,9 +6,9 @@ Run from the repository root::
 
 Each measurement runs in a fresh child process (``--worker``) so that its peak resident set size
 (``ru_maxrss``) is its own: the child simulates ``n`` full poses (TCP position and plate orientation, the
-complete model's 51 errors) with :func:`pkmcal.delta_calibration.workspace_joints` and
-:func:`pkmcal.delta_calibration.simulate_measurements`, records its peak RSS, then runs
-:func:`pkmcal.delta_identify.identify` (the whole command: outlier detection, nonlinear fit and the
+complete model's 51 errors) with :func:`pkmcal.identification.calibration.workspace_joints` and
+:func:`pkmcal.identification.calibration.simulate_measurements`, records its peak RSS, then runs
+:func:`pkmcal.identification.workflow.identify` (the whole command: outlier detection, nonlinear fit and the
 validation) and records the peak RSS again. The growth of the peak over the sizes, fitted by least squares
 against ``n``, is the per-pose memory cost. Times are wall clock and CPU (user + system) on this machine,
 one run each; on a shared machine the wall clock drifts with the load (recorded), the memory does not.
@@ -47,9 +47,10 @@ def _cpu_s() -> float:
 
 def worker(n: int, validation: str) -> dict[str, Any]:
     """Simulate ``n`` full poses, then identify them; times (s) and peak RSS (MB) of each step."""
-    from pkmcal import Validation, delta, identify
-    from pkmcal.delta_calibration import random_errors, simulate_measurements, workspace_joints
-    from pkmcal.delta_simplified import DeltaGeometry
+    from pkmcal import Validation, identify
+    from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
+    from pkmcal.robots.rotary_delta import complete as delta
+    from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
     g = DeltaGeometry()
     rng = np.random.default_rng(0)

@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 import scipy
 
-from pkmcal import delta
-from pkmcal.delta_simplified import DeltaGeometry, inverse_simplified
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry, inverse_simplified
 
 SIZES = (1, 1000, 100_000)
 ERROR_MM = 0.5

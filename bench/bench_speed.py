@@ -27,12 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from pkmcal import Validation, delta, delta_fast, identify
-from pkmcal.delta_calibration import random_errors, simulate_measurements, workspace_joints
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.files import write_json
-from pkmcal.measurements import write_measurements, write_targets
-from pkmcal.robotfile import robot_to_toml
+from pkmcal import Validation, identify
+from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
+from pkmcal.io.files import write_json
+from pkmcal.io.measurements import write_measurements, write_targets
+from pkmcal.io.robot_file import robot_to_toml
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta import fast as delta_fast
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,7 +80,7 @@ def bench_compensation(g: DeltaGeometry, dk: np.ndarray, rng: np.random.Generato
 
 
 def bench_single(g: DeltaGeometry, dk: np.ndarray) -> dict[str, Any]:
-    from pkmcal.delta_calibration import Calibration
+    from pkmcal.identification.calibration import Calibration
 
     cal = Calibration(model="complete", geometry=g, dk=dk)
     x = np.array([[10.0, 20.0, -1000.0]])
@@ -125,7 +127,7 @@ def bench_cli(g: DeltaGeometry, dk: np.ndarray, rng: np.random.Generator) -> dic
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr)
-    from pkmcal.delta_calibration import calibration_from_dict
+    from pkmcal.identification.calibration import calibration_from_dict
 
     cal = calibration_from_dict(json.loads((d / "c.json").read_text()))
     q_mem = np.degrees(cal.compensate(x, g))

@@ -48,7 +48,7 @@ MUTANTS = (
     Mutant(
         "least-bad-first",
         "the outlier forward search drops the least bad candidate first instead of the worst",
-        "src/pkmcal/delta_identify.py",
+        "src/pkmcal/identification/workflow.py",
         "flagged.add(int(keep[max(candidates, key=lambda c: stat[keep][c])]))",
         "flagged.add(int(keep[min(candidates, key=lambda c: stat[keep][c])]))",
         ("tests/test_outliers.py",),
@@ -56,7 +56,7 @@ MUTANTS = (
     Mutant(
         "rows-per-pose-3",
         "the typical residual assumes 3 rows per pose whatever is measured",
-        "src/pkmcal/delta_identify.py",
+        "src/pkmcal/identification/workflow.py",
         "return int(np.median(counts[counts > 0]))",
         "return 3",
         ("tests/test_outliers.py",),
@@ -64,7 +64,7 @@ MUTANTS = (
     Mutant(
         "target-joints-unchecked",
         "the plate-target reader no longer checks that all rows of a pose carry the same joints",
-        "src/pkmcal/measurements.py",
+        "src/pkmcal/io/measurements.py",
         "if np.max(np.abs(qd[r] - qd[r0])) > 1e-6:",
         "if False:",
         ("tests/test_delta.py", "-k", "target_measurement"),
@@ -72,7 +72,7 @@ MUTANTS = (
     Mutant(
         "qr-raw-columns",
         "the pivoted QR of the identifiability analysis runs on the raw weighted columns, not unit-norm ones",
-        "src/pkmcal/identification.py",
+        "src/pkmcal/identification/linear.py",
         "Wn[:, active] = W[:, active] / norms[active]",
         "Wn[:, active] = W[:, active]",
         ("tests/test_identification.py",),

@@ -27,10 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from pkmcal import delta, identify
-from pkmcal.delta_calibration import random_errors, simulate_measurements, workspace_joints
-from pkmcal.delta_simplified import DeltaGeometry
+from pkmcal import identify
+from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
 from pkmcal.report import render_report
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 #: (file name, window width, window height) of each screenshot. The tall ones show the whole page.
 VIEWS = (

@@ -8,9 +8,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from pkmcal import delta
-from pkmcal.delta_simplified import CHAIN_ANGLES, DeltaGeometry
-from pkmcal.rodplate import plate_points
+from pkmcal.robots.rodplate import plate_points
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import CHAIN_ANGLES, DeltaGeometry
 
 
 def main() -> None:

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pkmcal import delta
-from pkmcal.delta_calibration import random_errors, simulate_measurements, workspace_joints
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.measurements import write_measurements
-from pkmcal.robotfile import robot_to_toml
+from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
+from pkmcal.io.measurements import write_measurements
+from pkmcal.io.robot_file import robot_to_toml
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 G = DeltaGeometry(targets=(("T1", (60.0, 0.0, -20.0)),))
 

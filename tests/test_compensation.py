@@ -5,10 +5,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pkmcal import PkmcalError, compensate_approximate, delta, predicted_pose_error
-from pkmcal.delta_calibration import random_errors, workspace_joints
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.planar import (
+from pkmcal import PkmcalError, compensate_approximate, predicted_pose_error
+from pkmcal.identification.calibration import random_errors, workspace_joints
+from pkmcal.robots.planar import (
     TABLE2_ERRORS,
     PlanarGeometry,
     PlanarModel,
@@ -16,6 +15,9 @@ from pkmcal.planar import (
     forward_simplified,
     inverse_simplified,
 )
+from pkmcal.robots.rotary_delta import RotaryDeltaComplete
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 NOMINAL = PlanarGeometry()
 Q = np.radians(np.linspace(-45, 45, 31))
@@ -70,7 +72,7 @@ def test_delta_remaining_error_is_second_order_in_the_errors(tool: tuple[float, 
     rng = np.random.default_rng(41)
     dk0 = random_errors(delta.COMPLETE_LAYOUT, 0.4, 0.04, rng)
     x = delta.forward_complete(workspace_joints(g, 200, rng), g).tcp
-    model = delta.DeltaModel(g)
+    model = RotaryDeltaComplete.from_geometry(g)
     remaining = []
     for scale in (1.0, 0.5, 0.25, 0.125):
         dk = scale * dk0

@@ -14,12 +14,22 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pkmcal import PkmcalError, rodplate
-from pkmcal.delta import (
+from pkmcal import PkmcalError
+from pkmcal.identification.linear import analyse_identifiability, global_sensitivity
+from pkmcal.io.measurements import iter_targets, read_measurements, read_registration, read_targets
+from pkmcal.params import FloatArray
+from pkmcal.robots import rodplate
+from pkmcal.robots.rotary_delta import RotaryDeltaComplete
+from pkmcal.robots.rotary_delta.classical import (
+    CLASSICAL_LAYOUT,
+    DeltaGeometry,
+    forward_simplified,
+    inverse_simplified,
+)
+from pkmcal.robots.rotary_delta.complete import (
     COMPLETE_LAYOUT,
     POSITION_ROWS,
     RODS,
-    DeltaModel,
     constraint_jacobians,
     forward_complete,
     inverse_complete,
@@ -27,10 +37,6 @@ from pkmcal.delta import (
     rod_ends,
     sensitivity_complete,
 )
-from pkmcal.delta_simplified import CLASSICAL_LAYOUT, DeltaGeometry, forward_simplified, inverse_simplified
-from pkmcal.identification import analyse_identifiability, global_sensitivity
-from pkmcal.measurements import iter_targets, read_measurements, read_registration, read_targets
-from pkmcal.params import FloatArray
 from pkmcal.rotations import rotation_matrix, rotation_vector
 
 GEOM = DeltaGeometry()
@@ -412,13 +418,11 @@ def test_batch_equals_loop() -> None:
 def test_delta_model_uses_its_tool() -> None:
     rng = np.random.default_rng(120)
     q = workspace_joints(rng, 4)
-    model = DeltaModel(GEOM).with_tool(OFFSET_TOOL)
+    model = RotaryDeltaComplete.from_geometry(GEOM).with_tool(OFFSET_TOOL)
     assert model.geometry.tcp == OFFSET_TOOL
     assert model.layout is LAYOUT and model.operational_rows == POSITION_ROWS == (0, 1, 2)
-    np.testing.assert_array_equal(
-        model.sensitivity_complete(q), sensitivity_complete(q, GEOMETRIES["tool-offset"])
-    )
-    assert not np.allclose(model.sensitivity_complete(q), sensitivity_complete(q, GEOM))
+    np.testing.assert_array_equal(model.sensitivity(q), sensitivity_complete(q, GEOMETRIES["tool-offset"]))
+    assert not np.allclose(model.sensitivity(q), sensitivity_complete(q, GEOM))
 
 
 # --- errors ---------------------------------------------------------------------------------------

@@ -5,9 +5,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pkmcal import PkmcalError, compensate_approximate, compensate_exact, delta, delta_fast
-from pkmcal.delta_calibration import random_errors, workspace_joints
-from pkmcal.delta_simplified import DeltaGeometry, inverse_simplified
+from pkmcal import PkmcalError, compensate_approximate, compensate_exact
+from pkmcal.identification.calibration import random_errors, workspace_joints
+from pkmcal.robots.rotary_delta import RotaryDeltaComplete
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta import fast as delta_fast
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry, inverse_simplified
 
 G = replace(DeltaGeometry(), tcp=(20.0, -10.0, -250.0))
 
@@ -22,7 +25,7 @@ def case() -> dict:
 
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_approximation_equals_the_generic_path(case: dict, backend: str) -> None:
-    ref = compensate_approximate(delta.DeltaModel(G), case["x"], case["dk"])
+    ref = compensate_approximate(RotaryDeltaComplete.from_geometry(G), case["x"], case["dk"])
     fast = delta_fast.compensate_approximate(case["x"], G, case["dk"], backend=backend)
     np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
 
@@ -31,7 +34,7 @@ def test_approximation_equals_the_generic_path(case: dict, backend: str) -> None
 def test_exact_reaches_the_target_on_the_identified_model(case: dict, backend: str) -> None:
     q = delta_fast.compensate_exact(case["x"], G, case["dk"], backend=backend)
     np.testing.assert_allclose(delta.forward_complete(q, G, case["dk"]).tcp, case["x"], rtol=0, atol=1e-9)
-    ref = compensate_exact(delta.DeltaModel(G), case["x"], case["dk"])
+    ref = compensate_exact(RotaryDeltaComplete.from_geometry(G), case["x"], case["dk"])
     np.testing.assert_allclose(q, ref, rtol=0, atol=1e-11)
 
 

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from pkmcal import delta
-from pkmcal.delta_simplified import DeltaGeometry
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.rotations import rotation_vector
 
 G = DeltaGeometry()

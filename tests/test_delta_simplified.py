@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pkmcal.delta_simplified import (
+from pkmcal.errors import PkmcalError
+from pkmcal.params import FloatArray
+from pkmcal.robots.rotary_delta.classical import (
     CLASSICAL_LAYOUT,
     ClassicalDelta,
     DeltaGeometry,
@@ -16,8 +18,6 @@ from pkmcal.delta_simplified import (
     jacobian_simplified,
     sensitivity_classical,
 )
-from pkmcal.errors import PkmcalError
-from pkmcal.params import FloatArray
 
 GEOM = DeltaGeometry()
 

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from pkmcal import delta
-from pkmcal.delta_calibration import workspace_joints
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.measurements import write_targets
-from pkmcal.robotfile import robot_to_toml
+from pkmcal.identification.calibration import workspace_joints
+from pkmcal.io.measurements import write_targets
+from pkmcal.io.robot_file import robot_to_toml
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 
 def pkmcal(*args: str | Path) -> subprocess.CompletedProcess[str]:
@@ -365,7 +365,7 @@ def test_reproduce_delta(tmp_path: Path) -> None:
 
 
 def test_streamed_compensation_equals_the_in_memory_path(simulated: dict[str, Path]) -> None:
-    from pkmcal.delta_calibration import calibration_from_dict
+    from pkmcal.identification.calibration import calibration_from_dict
 
     d = simulated["dir"]
     calib = d / "calib_stream.json"

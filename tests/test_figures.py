@@ -8,8 +8,8 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from matplotlib.text import Text
 
-from pkmcal.delta_study import STRATEGIES
 from pkmcal.plots import STRATEGY_STYLE, error_histogram_figure, workspace_error_figure
+from pkmcal.studies.rotary_delta import STRATEGIES
 
 DPI = 120  # what save_figure writes
 TOOLS = ("h = 0 mm", "h = 100 mm", "h = 250 mm", "h = 400 mm")

@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 
 from pkmcal import PkmcalError
-from pkmcal.delta_calibration import calibration_from_dict
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.measurements import (
+from pkmcal.identification.calibration import calibration_from_dict
+from pkmcal.io.measurements import (
     Measurements,
     read_measurements,
     read_targets,
     write_joints,
     write_measurements,
 )
-from pkmcal.robotfile import load_robot, robot_to_dict, robot_to_toml
+from pkmcal.io.robot_file import load_robot, robot_to_dict, robot_to_toml
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 GOOD_ROBOT = robot_to_toml(DeltaGeometry())
 
@@ -132,7 +132,7 @@ def test_bad_calibration_dicts() -> None:
 
 
 def test_chunked_targets_equal_the_whole_file_and_name_bad_rows(tmp_path: Path) -> None:
-    from pkmcal.measurements import format_joint_rows, iter_targets
+    from pkmcal.io.measurements import format_joint_rows, iter_targets
 
     rng = np.random.default_rng(1)
     x = rng.normal(size=(25, 3)) * 300
@@ -318,8 +318,8 @@ def test_csv_with_bom_crlf_trailing_comma_or_other_bytes(tmp_path: Path) -> None
 
 
 def test_kinematics_errors_number_poses_from_1_in_the_users_terms() -> None:
-    from pkmcal.delta_simplified import forward_simplified, inverse_simplified
     from pkmcal.params import relabel_pose
+    from pkmcal.robots.rotary_delta.classical import forward_simplified, inverse_simplified
 
     g = DeltaGeometry(rod_length=700.0)
     q = np.radians([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 0.0, 150.0]])  # the third has no solution

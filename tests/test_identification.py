@@ -4,18 +4,10 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from pkmcal import (
-    ParameterLayout,
-    PkmcalError,
-    analyse_identifiability,
-    delta,
-    global_sensitivity,
-    identify_linear,
-)
-from pkmcal.delta_calibration import random_errors, workspace_joints
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.identification import LINEAR_RANK_TOL
-from pkmcal.planar import (
+from pkmcal import ParameterLayout, PkmcalError, analyse_identifiability, global_sensitivity, identify_linear
+from pkmcal.identification.calibration import random_errors, workspace_joints
+from pkmcal.identification.linear import LINEAR_RANK_TOL
+from pkmcal.robots.planar import (
     COMPLETE_LAYOUT,
     PAPER_BASE_PRIORITY,
     POSE_UNITS,
@@ -23,7 +15,9 @@ from pkmcal.planar import (
     PlanarGeometry,
     sensitivity_complete,
 )
-from pkmcal.planar_study import joint_grid, true_base_values
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
+from pkmcal.studies.planar import joint_grid, true_base_values
 
 Q = joint_grid(-45.0, 45.0, 5.0)
 S = sensitivity_complete(Q, PlanarGeometry(), 100.0)

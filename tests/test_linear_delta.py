@@ -11,11 +11,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pkmcal import linear_delta as ld
-from pkmcal import linear_delta_classical as ldc
 from pkmcal.compensation import compensate_approximate, compensate_exact
 from pkmcal.errors import PkmcalError
-from pkmcal.identification import analyse_identifiability, global_sensitivity
+from pkmcal.identification.linear import analyse_identifiability, global_sensitivity
+from pkmcal.robots.linear_delta import LinearDeltaComplete
+from pkmcal.robots.linear_delta import classical as ldc
+from pkmcal.robots.linear_delta import complete as ld
 from pkmcal.rotations import rotation_vector
 
 GEOM = ld.LinearDeltaGeometry()
@@ -395,11 +396,11 @@ def test_classical_model_is_fully_identifiable(tilt: bool) -> None:
 def test_compensation_reaches_the_target() -> None:
     rng = np.random.default_rng(22)
     dk = random_errors(rng, 0.5)
-    model = ld.LinearDeltaModel(GEOM)
+    model = LinearDeltaComplete.from_geometry(GEOM)
     x = ld.workspace_targets(GEOM, 40, rng)
     exact = compensate_exact(model, x, dk)
     np.testing.assert_allclose(model.forward_operational(exact, dk), x, rtol=0, atol=1e-9)
-    before = np.abs(model.forward_operational(model.inverse_simplified(x), dk) - x).max()
+    before = np.abs(model.forward_operational(model.inverse_nominal(x), dk) - x).max()
     after = np.abs(model.forward_operational(compensate_approximate(model, x, dk), dk) - x).max()
     assert after < 0.05 * before
 
@@ -427,7 +428,7 @@ def test_closed_form_first_order_compensation_is_the_papers(tcp: tuple[float, fl
     rng = np.random.default_rng(23)
     dk = random_errors(rng)
     x = ld.workspace_targets(geom, 300, rng)
-    generic = compensate_approximate(ld.LinearDeltaModel(geom), x, dk)
+    generic = compensate_approximate(LinearDeltaComplete.from_geometry(geom), x, dk)
     np.testing.assert_allclose(ld.compensate_first_order(x, geom, dk), generic, rtol=0, atol=1e-10)
     assert np.abs(generic - ld.inverse_nominal(x, geom)).max() > 0.1
 

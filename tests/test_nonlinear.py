@@ -7,11 +7,10 @@ import pytest
 import scipy.optimize
 import scipy.stats
 
-from pkmcal import PkmcalError, compensate_exact, delta, identify
-from pkmcal.delta_calibration import random_errors, simulate_measurements, workspace_joints
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.nonlinear import NOISELESS_SIGMA, identify_nonlinear
-from pkmcal.planar import (
+from pkmcal import PkmcalError, compensate_exact, identify
+from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
+from pkmcal.identification.nonlinear import NOISELESS_SIGMA, identify_nonlinear
+from pkmcal.robots.planar import (
     COMPLETE_LAYOUT,
     TABLE2_ERRORS,
     PlanarGeometry,
@@ -19,7 +18,10 @@ from pkmcal.planar import (
     forward_complete,
     sensitivity_complete,
 )
-from pkmcal.planar_study import (
+from pkmcal.robots.rotary_delta import RotaryDeltaComplete
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
+from pkmcal.studies.planar import (
     PlanarStudyConfig,
     joint_grid,
     monte_carlo_floor,
@@ -117,7 +119,7 @@ def test_exact_compensation_reaches_the_target_on_the_identified_model() -> None
     g = replace(DeltaGeometry(), tcp=(20.0, -10.0, -300.0))
     dkd = random_errors(delta.COMPLETE_LAYOUT, 0.5, 0.05, rng)
     targets = delta.forward_complete(workspace_joints(g, 200, rng), g).tcp
-    qd = compensate_exact(delta.DeltaModel(g), targets, dkd)
+    qd = compensate_exact(RotaryDeltaComplete.from_geometry(g), targets, dkd)
     np.testing.assert_allclose(delta.forward_complete(qd, g, dkd).tcp, targets, rtol=0, atol=1e-9)
 
 

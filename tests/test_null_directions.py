@@ -2,7 +2,7 @@
 
 With the TCP position and the plate orientation measured, 51 - 42 = 9 combinations of errors leave every pose
 unchanged (``S_C n = 0`` at every configuration). They follow from the geometry (docs/conventions.md, the
-layout of :mod:`pkmcal.delta`):
+layout of :mod:`pkmcal.robots.rotary_delta.complete`):
 
 * per rod (6): shifting both of its ends by the same amount along the actuator axis ``u_i``. The base-side
   end ``A_ij = P_i + R_i(q_i) (a_ij + da_ij)`` moves by ``R_i e_x = u_i`` for ``da_ij = (eps, 0, 0)`` (the arm
@@ -19,10 +19,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pkmcal.delta import COMPLETE_LAYOUT, RODS, sensitivity_complete
-from pkmcal.delta_calibration import workspace_joints
-from pkmcal.delta_simplified import DeltaGeometry, chain_frames
-from pkmcal.identification import analyse_identifiability, global_sensitivity
+from pkmcal.identification.calibration import workspace_joints
+from pkmcal.identification.linear import analyse_identifiability, global_sensitivity
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry, chain_frames
+from pkmcal.robots.rotary_delta.complete import COMPLETE_LAYOUT, RODS, sensitivity_complete
 
 GEOM = DeltaGeometry()
 LAYOUT = COMPLETE_LAYOUT

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from pkmcal import Validation, delta, identify
-from pkmcal.delta_calibration import random_errors, simulate_measurements, workspace_joints
-from pkmcal.delta_identify import DEFAULT_OUTLIER_THRESHOLD, MAX_OUTLIER_FRACTION
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.measurements import Measurements
+from pkmcal import Validation, identify
+from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
+from pkmcal.identification.workflow import DEFAULT_OUTLIER_THRESHOLD, MAX_OUTLIER_FRACTION
+from pkmcal.io.measurements import Measurements
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.rotations import rotation_matrix, rotation_vector
 
 TARGETS = (("T1", (60.0, 0.0, -20.0)), ("T2", (-30.0, 52.0, -20.0)), ("T3", (-30.0, -52.0, -60.0)))

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pkmcal import PkmcalError
-from pkmcal.planar import (
+from pkmcal.robots.planar import (
     COMPLETE_LAYOUT,
     TABLE2_ERRORS,
     PlanarGeometry,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pkmcal import PkmcalError
-from pkmcal.planar_study import PlanarStudyConfig, error_stats, run_planar_study, study_summary
+from pkmcal.studies.planar import PlanarStudyConfig, error_stats, run_planar_study, study_summary
 
 
 @pytest.fixture(scope="module")

@@ -27,10 +27,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pkmcal import PkmcalError
-from pkmcal.delta import COMPLETE_LAYOUT
-from pkmcal.delta_calibration import calibration_from_dict
-from pkmcal.delta_simplified import CLASSICAL_LAYOUT, DeltaGeometry
-from pkmcal.measurements import (
+from pkmcal.identification.calibration import calibration_from_dict
+from pkmcal.io.measurements import (
     MAX_ABS_DEG,
     MAX_ABS_MM,
     iter_targets,
@@ -38,7 +36,9 @@ from pkmcal.measurements import (
     read_registration,
     read_targets,
 )
-from pkmcal.robotfile import load_robot, robot_to_dict, robot_to_toml
+from pkmcal.io.robot_file import load_robot, robot_to_dict, robot_to_toml
+from pkmcal.robots.rotary_delta.classical import CLASSICAL_LAYOUT, DeltaGeometry
+from pkmcal.robots.rotary_delta.complete import COMPLETE_LAYOUT
 
 SETTINGS = settings(
     max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]

@@ -5,10 +5,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pkmcal import PkmcalError, Validation, delta, identify
-from pkmcal.delta_calibration import Calibration, random_errors, simulate_measurements, workspace_joints
-from pkmcal.delta_problem import fit_rigid
-from pkmcal.delta_simplified import DeltaGeometry
+from pkmcal import PkmcalError, Validation, identify
+from pkmcal.identification.calibration import (
+    Calibration,
+    random_errors,
+    simulate_measurements,
+    workspace_joints,
+)
+from pkmcal.identification.problem import fit_rigid
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.rotations import rotation_matrix, rotation_vector
 
 TARGETS = (("T1", (60.0, 0.0, -20.0)), ("T2", (-30.0, 52.0, -20.0)), ("T3", (-30.0, -52.0, -60.0)))

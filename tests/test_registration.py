@@ -1,4 +1,4 @@
-"""The registration's covariance (pkmcal.registration) against a Monte Carlo of fit_rigid."""
+"""The registration's covariance (pkmcal.identification.registration) against a Monte Carlo of fit_rigid."""
 
 from __future__ import annotations
 
@@ -7,20 +7,21 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pkmcal import delta, identify
-from pkmcal.delta_calibration import random_errors, simulate_measurements, workspace_joints
-from pkmcal.delta_problem import RigidTransform, fit_rigid
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.delta_study import calibration_workspace_error
+from pkmcal import identify
 from pkmcal.errors import PkmcalError
-from pkmcal.registration import (
+from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
+from pkmcal.identification.problem import RigidTransform, fit_rigid
+from pkmcal.identification.registration import (
     COVARIANCE_UNITS,
     registration_info,
     registration_tcp_variance,
     rigid_fit_covariance,
     tcp_covariance_from_frame,
 )
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.rotations import rotation_matrix, rotation_vector
+from pkmcal.studies.rotary_delta import calibration_workspace_error
 
 SIGMA = 0.005
 

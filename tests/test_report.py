@@ -9,17 +9,19 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pkmcal import PkmcalError, delta, identify
+from pkmcal import PkmcalError, identify
 from pkmcal.compensation import tcp_standard_deviation
-from pkmcal.delta_calibration import (
+from pkmcal.identification.calibration import (
     calibration_from_dict,
     random_errors,
     simulate_measurements,
     workspace_joints,
 )
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.delta_study import calibration_workspace_error
 from pkmcal.report import correlation_matrix, render_report, write_report
+from pkmcal.robots.rotary_delta import RotaryDeltaComplete
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
+from pkmcal.studies.rotary_delta import calibration_workspace_error
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 SECTIONS = (
@@ -337,7 +339,7 @@ def test_tcp_error_over_the_workspace(measurements: Any, truth: Any) -> None:
     assert cal.identification is not None
     base, cov = cal.identification.floor_parameters()  # internal units (rad), not the file's degrees
     q_c = cal.compensate(ws.targets)
-    expected = tcp_standard_deviation(delta.DeltaModel(g), q_c, cal.dk, base, cov)
+    expected = tcp_standard_deviation(RotaryDeltaComplete.from_geometry(g), q_c, cal.dk, base, cov)
     np.testing.assert_allclose(ws.after_sd_mm, expected, rtol=1e-6)
     achieved = np.linalg.norm(delta.forward_complete(q_c, g, dk_true).tcp - ws.targets, axis=1)
     assert 0.3 < np.sqrt(np.mean(achieved**2)) / np.sqrt(np.mean(ws.after_sd_mm**2)) < 3.0

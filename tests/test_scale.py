@@ -8,15 +8,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-import pkmcal.delta_calibration as dc
-import pkmcal.delta_problem as dp
-from pkmcal import Validation, delta, delta_simplified, identify
-from pkmcal.delta_problem import DeltaProblem, RigidTransform
-from pkmcal.delta_simplified import DeltaGeometry
+import pkmcal.identification.calibration as dc
+import pkmcal.identification.problem as dp
+from pkmcal import Validation, identify
 from pkmcal.errors import PkmcalError
-from pkmcal.identification import analyse_identifiability, identify_linear, triangular_factor
-from pkmcal.nonlinear import identify_nonlinear
+from pkmcal.identification.linear import analyse_identifiability, identify_linear, triangular_factor
+from pkmcal.identification.nonlinear import identify_nonlinear
+from pkmcal.identification.problem import DeltaProblem, RigidTransform
 from pkmcal.params import ParameterLayout
+from pkmcal.robots.rotary_delta import classical as delta_simplified
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta import workspace as ws
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 GEOMETRY = DeltaGeometry(targets=(("a", (30.0, 0.0, 0.0)), ("b", (-15.0, 26.0, 0.0))))
 
@@ -119,7 +122,7 @@ def test_jacobian_by_blocks_equals_one_block(case: str, monkeypatch: pytest.Monk
 
 def _workspace_joints_loop(geometry: DeltaGeometry, n: int, rng: np.random.Generator) -> np.ndarray:
     """The former per-pose implementation (reference)."""
-    lo, hi = np.radians(dc.WORKSPACE_Q_DEG)
+    lo, hi = np.radians(ws.WORKSPACE_Q_DEG)
     out = np.empty((0, 3))
     while out.shape[0] < n:
         q = rng.uniform(lo, hi, size=(2 * (n - out.shape[0]) + 8, 3))
@@ -127,7 +130,7 @@ def _workspace_joints_loop(geometry: DeltaGeometry, n: int, rng: np.random.Gener
         for k in range(q.shape[0]):
             try:
                 J = delta_simplified.jacobian_simplified(q[k : k + 1], geometry)
-                ok[k] = np.linalg.cond(J[0]) < dc.WORKSPACE_COND_MAX
+                ok[k] = np.linalg.cond(J[0]) < ws.WORKSPACE_COND_MAX
             except PkmcalError:
                 ok[k] = False
         out = np.concatenate([out, q[ok]])[:n]
@@ -137,9 +140,9 @@ def _workspace_joints_loop(geometry: DeltaGeometry, n: int, rng: np.random.Gener
 @pytest.mark.parametrize("geometry", [DeltaGeometry(), DeltaGeometry(arm_length=250.0, rod_length=500.0)])
 def test_workspace_joints_batch_equals_loop(geometry: DeltaGeometry, monkeypatch: pytest.MonkeyPatch) -> None:
     ref = _workspace_joints_loop(geometry, 300, np.random.default_rng(4))
-    monkeypatch.setattr(dc, "WORKSPACE_BLOCK", 64)
+    monkeypatch.setattr(ws, "WORKSPACE_BLOCK", 64)
     seen: list[float] = []
-    got = dc.workspace_joints(geometry, 300, np.random.default_rng(4), progress=seen.append)
+    got = ws.workspace_joints(geometry, 300, np.random.default_rng(4), progress=seen.append)
     assert np.array_equal(got, ref)
     assert seen == sorted(seen) and seen[-1] == 1.0 and 0.0 <= seen[0]
 
@@ -150,7 +153,7 @@ def test_workspace_joints_isolates_failing_configurations() -> None:
     q = np.radians(np.array([[0, 0, 0], [10, 10, 10], [41.5, -41.9, 179], [5, -5, 0], [41.5, -41.9, 179]]))
     with pytest.raises(PkmcalError, match="no forward solution"):
         delta_simplified.jacobian_simplified(q[2:3], DeltaGeometry())
-    dc._mark_well_conditioned(q, DeltaGeometry(), 0, 5, ok)
+    ws._mark_well_conditioned(q, DeltaGeometry(), 0, 5, ok)
     assert ok.tolist() == [True, True, False, True, False]
 
 
@@ -251,7 +254,7 @@ def _rod_problem(n: int, seed: int) -> tuple[np.ndarray, ...]:
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_compiled_forward_equals_the_numpy_newton(seed: int) -> None:
-    from pkmcal import rodplate
+    from pkmcal.robots import rodplate
 
     A, b, lengths, tool, x0 = _rod_problem(3000, seed)
     R0 = np.broadcast_to(np.eye(3), (x0.shape[0], 3, 3))
@@ -267,7 +270,7 @@ def test_compiled_forward_equals_the_numpy_newton(seed: int) -> None:
 
 @pytest.mark.parametrize("case", ["singular", "not converged"])
 def test_compiled_forward_reports_failures_as_the_numpy_newton(case: str) -> None:
-    from pkmcal import rodplate
+    from pkmcal.robots import rodplate
 
     A, b, lengths, tool, x0 = _rod_problem(50, 3)
     R0 = np.broadcast_to(np.eye(3), (x0.shape[0], 3, 3))

@@ -15,9 +15,11 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from pkmcal import delta, global_sensitivity, identify_linear, tcp_standard_deviation
-from pkmcal.delta_calibration import random_errors, workspace_joints
-from pkmcal.delta_simplified import DeltaGeometry
+from pkmcal import global_sensitivity, identify_linear, tcp_standard_deviation
+from pkmcal.identification.calibration import random_errors, workspace_joints
+from pkmcal.robots.rotary_delta import RotaryDeltaComplete
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 G = DeltaGeometry()
 LAYOUT = delta.COMPLETE_LAYOUT
@@ -55,7 +57,7 @@ def draws() -> dict[str, object]:
         "last": res,
         "dof": SG.shape[0] - res.identifiability.rank,
         "predicted": tcp_standard_deviation(
-            delta.DeltaModel(tool), q_eval, np.zeros(LAYOUT.size), *res.floor_parameters()
+            RotaryDeltaComplete.from_geometry(tool), q_eval, np.zeros(LAYOUT.size), *res.floor_parameters()
         ),
     }
 

@@ -6,11 +6,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pkmcal import PkmcalError, Validation, delta, delta_fast, identify
-from pkmcal import delta_identify as di
-from pkmcal.delta_calibration import Calibration, random_errors, simulate_measurements, workspace_joints
-from pkmcal.delta_problem import RigidTransform
-from pkmcal.delta_simplified import DeltaGeometry
+from pkmcal import PkmcalError, Validation, identify
+from pkmcal.identification import workflow as di
+from pkmcal.identification.calibration import (
+    Calibration,
+    random_errors,
+    simulate_measurements,
+    workspace_joints,
+)
+from pkmcal.identification.problem import RigidTransform
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta import fast as delta_fast
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.rotations import rotation_matrix
 
 G = DeltaGeometry()

@@ -7,20 +7,20 @@ from pkmcal.compensation import (
     predicted_pose_error,
     tcp_standard_deviation,
 )
-from pkmcal.delta_calibration import Calibration
-from pkmcal.delta_identify import Validation, identify
-from pkmcal.delta_simplified import DeltaGeometry
 from pkmcal.errors import PkmcalError
-from pkmcal.identification import (
+from pkmcal.identification.calibration import Calibration
+from pkmcal.identification.linear import (
     Identifiability,
     LinearIdentification,
     analyse_identifiability,
     global_sensitivity,
     identify_linear,
 )
-from pkmcal.measurements import Measurements, read_measurements, read_targets
+from pkmcal.identification.workflow import Validation, identify
+from pkmcal.io.measurements import Measurements, read_measurements, read_targets
+from pkmcal.io.robot_file import load_robot
 from pkmcal.params import ParameterLayout
-from pkmcal.robotfile import load_robot
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 __version__ = "0.1.0"
 

@@ -81,9 +81,9 @@ def reproduce_planar(
     ] = 5.0,
 ) -> None:
     """The planar parallelogram mechanism of the paper (section III, Table 2, Figs 5-7)."""
-    from pkmcal.files import ensure_dir, write_json, write_with
-    from pkmcal.planar_study import PlanarStudyConfig, run_planar_study, study_summary
+    from pkmcal.io.files import ensure_dir, write_json, write_with
     from pkmcal.plots import save_figure, strategy_error_figure
+    from pkmcal.studies.planar import PlanarStudyConfig, run_planar_study, study_summary
 
     cfg = PlanarStudyConfig(seed=seed, noise_mm=noise_mm, noise_deg=noise_deg, step_deg=step_deg)
     more = PlanarStudyConfig(seed=seed, noise_mm=FIG7_NOISE, noise_deg=FIG7_NOISE, step_deg=FIG7_STEP_DEG)
@@ -237,10 +237,11 @@ def simulate(
     old_targets: Annotated[str | None, typer.Option("--targets", hidden=True)] = None,
 ) -> None:
     """Make a reproducible imperfect robot (51 complete errors) and its measurements."""
-    from pkmcal import delta, delta_calibration
-    from pkmcal.files import check_paths, output_batch, write_json
-    from pkmcal.measurements import write_measurements
-    from pkmcal.robotfile import load_robot, robot_to_dict
+    from pkmcal.identification import calibration as delta_calibration
+    from pkmcal.io.files import check_paths, output_batch, write_json
+    from pkmcal.io.measurements import write_measurements
+    from pkmcal.io.robot_file import load_robot, robot_to_dict
+    from pkmcal.robots.rotary_delta import complete as delta
 
     if old_targets is not None:
         raise PkmcalError(
@@ -419,12 +420,12 @@ def identify_cmd(
     ] = False,
 ) -> None:
     """Identify the robot's errors from measurements and write a calibration file."""
-    from pkmcal import delta_identify
-    from pkmcal.delta_problem import fit_rigid
-    from pkmcal.files import check_paths, output_batch, write_json
-    from pkmcal.measurements import read_measurements, read_registration
-    from pkmcal.registration import registration_info, rigid_fit_covariance
-    from pkmcal.robotfile import load_robot
+    from pkmcal.identification import workflow as delta_identify
+    from pkmcal.identification.problem import fit_rigid
+    from pkmcal.identification.registration import registration_info, rigid_fit_covariance
+    from pkmcal.io.files import check_paths, output_batch, write_json
+    from pkmcal.io.measurements import read_measurements, read_registration
+    from pkmcal.io.robot_file import load_robot
 
     check_paths(
         {"--robot": robot, "--measurements": measurements, "--registration": registration},
@@ -496,7 +497,7 @@ def identify_cmd(
     with output_batch() as batch:
         write_json(batch.stage(out), info)
         if report is not None and html is not None:
-            from pkmcal.files import write_with
+            from pkmcal.io.files import write_with
 
             text = html
             write_with(batch.stage(report), lambda fh: _write_text(fh, text))
@@ -514,7 +515,7 @@ def report_cmd(
 ) -> None:
     """Write a self-contained HTML report of a calibration file."""
 
-    from pkmcal.files import check_paths
+    from pkmcal.io.files import check_paths
     from pkmcal.report import write_report
 
     check_paths({"calibration": calibration}, {"--out": out})
@@ -635,10 +636,10 @@ def compensate(
 ) -> None:
     """Corrected joints for TCP targets (the robot file's tool: a tool change needs no new calibration)."""
 
-    from pkmcal.delta_calibration import calibration_from_dict
-    from pkmcal.files import atomic_open, check_paths
-    from pkmcal.measurements import JOINT_COLUMNS, format_joint_rows, iter_targets
-    from pkmcal.robotfile import load_robot
+    from pkmcal.identification.calibration import calibration_from_dict
+    from pkmcal.io.files import atomic_open, check_paths
+    from pkmcal.io.measurements import JOINT_COLUMNS, format_joint_rows, iter_targets
+    from pkmcal.io.robot_file import load_robot
 
     check_paths(
         {"--robot": robot, "--calibration": calibration, "--targets": targets},
@@ -704,9 +705,9 @@ def reproduce_delta(
     errors_deg: Annotated[float, typer.Option(help="Std of the actuator rotation errors (deg).")] = 0.03,
 ) -> None:
     """The paper's comparison on the Delta: no, classical and improved calibration at several tools."""
-    from pkmcal.delta_study import DeltaStudyConfig, run_delta_study, study_summary
-    from pkmcal.files import ensure_dir, write_json
+    from pkmcal.io.files import ensure_dir, write_json
     from pkmcal.plots import error_histogram_figure, save_figure, workspace_error_figure
+    from pkmcal.studies.rotary_delta import DeltaStudyConfig, run_delta_study, study_summary
 
     cfg = DeltaStudyConfig(
         seed=seed,

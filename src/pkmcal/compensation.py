@@ -1,7 +1,7 @@
 """Generic compensation: the paper's approximated complete inverse position relationship.
 
 Section II-C of the paper, eqs. (29)-(33) and Fig. 2. Any model that implements :class:`CompensableModel`
-(the planar mechanism, the Delta robot, ...) is compensated by the same code.
+(every :class:`pkmcal.robots.base.RobotModel`, and the planar mechanism) is compensated by the same code.
 """
 
 from __future__ import annotations
@@ -33,15 +33,15 @@ class CompensableModel(Protocol):
         """Rows of ``dX`` that are the operational coordinates, eq. (31)."""
         ...
 
-    def inverse_simplified(self, x: FloatArray) -> FloatArray:
+    def inverse_nominal(self, x: FloatArray) -> FloatArray:
         """``IPR_S(x, k_S)`` with the nominal simplified parameters, eq. (29); ``(N, n_op) -> (N, n_q)``."""
         ...
 
-    def inverse_jacobian_simplified(self, q: FloatArray) -> FloatArray:
+    def inverse_jacobian_nominal(self, q: FloatArray) -> FloatArray:
         """``J_S^m(q, k_S)``, ``dq = J_S^m dx``, eq. (32); shape ``(N, n_q, n_op)``."""
         ...
 
-    def sensitivity_complete(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
+    def sensitivity(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
         """``S_C(q, k_C + dk)``, eq. (21), at the nominal geometry by default; shape ``(N, n_X, n)``."""
         ...
 
@@ -49,7 +49,9 @@ class CompensableModel(Protocol):
         """Operational coordinates of the exact model with errors ``dk``; ``(N, n_q) -> (N, n_op)``."""
         ...
 
-    def inverse_complete(self, x: FloatArray, dk: FloatArray, q_start: FloatArray) -> FloatArray:
+    def inverse_joints(
+        self, x: FloatArray, dk: FloatArray | None = None, *, q_start: FloatArray | None = None
+    ) -> FloatArray:
         """Exact inverse of the model with errors ``dk``, Newton from ``q_start``; ``(N, n_op) -> (N, n_q)``.
 
         Raises :class:`~pkmcal.errors.PkmcalError` for a target out of reach or a solver that did not
@@ -68,14 +70,15 @@ def predicted_pose_error(model: CompensableModel, q: ArrayLike, dk: ArrayLike) -
         Joint values (rad or mm).
     dk : array_like, shape (n,)
         Complete error vector, identified base values in place and zero elsewhere
-        (:meth:`~pkmcal.identification.LinearIdentification.full_vector`), so that ``S_C dk = S_C^b dk^b``.
+        (:meth:`~pkmcal.identification.linear.LinearIdentification.full_vector`), so that ``S_C dk = S_C^b
+        dk^b``.
 
     Returns
     -------
     dX : ndarray, shape (N, n_X)
     """
     dkv = model.layout.check_vector(dk, "dk")
-    S = model.sensitivity_complete(np.asarray(q, dtype=float))
+    S = model.sensitivity(np.asarray(q, dtype=float))
     return np.einsum("nij,j->ni", S, dkv)
 
 
@@ -104,10 +107,10 @@ def compensate_approximate(model: CompensableModel, targets: ArrayLike, dk: Arra
     x = np.asarray(targets, dtype=float)
     if x.ndim != 2:
         raise PkmcalError(f"targets must have shape (N, n_op), got {x.shape}")
-    q = model.inverse_simplified(x)
+    q = model.inverse_nominal(x)
     dX = predicted_pose_error(model, q, dk)
     dx = dX[:, list(model.operational_rows)]
-    Jm = model.inverse_jacobian_simplified(q)
+    Jm = model.inverse_jacobian_nominal(q)
     dq = np.einsum("nij,nj->ni", Jm, dx)
     return q - dq
 
@@ -133,7 +136,7 @@ def compensate_exact(model: CompensableModel, targets: ArrayLike, dk: ArrayLike)
     dkv = model.layout.check_vector(dk, "dk")
     x = np.asarray(targets, dtype=float)
     q0 = compensate_approximate(model, x, dkv)
-    return model.inverse_complete(x, dkv, q0)
+    return model.inverse_joints(x, dkv, q_start=q0)
 
 
 def tcp_standard_deviation(
@@ -163,7 +166,7 @@ def tcp_standard_deviation(
         ``sqrt(trace(S_b C S_b^T))`` over the operational rows (mm): the standard deviation of the
         operational coordinate for a 1-dof mechanism, the RMS of the TCP position error norm for the Delta.
     """
-    S = model.sensitivity_complete(np.asarray(q, dtype=float), model.layout.check_vector(dk, "dk"))
+    S = model.sensitivity(np.asarray(q, dtype=float), model.layout.check_vector(dk, "dk"))
     Sb = S[:, list(model.operational_rows), :][:, :, list(base)]
     C = np.asarray(covariance, dtype=float)
     var = np.einsum("nij,jk,nik->n", Sb, C, Sb)

@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
-from pkmcal.files import write_with
+from pkmcal.io.files import write_with
 from pkmcal.params import FloatArray
 
 #: Colours of the strategies, as in the paper's figures (red: none, blue: classical, green: improved);

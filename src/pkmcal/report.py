@@ -1,7 +1,8 @@
 """One self-contained HTML report of a calibration file (the dict ``pkmcal identify`` writes).
 
 Reads the calibration dict; the only computation beyond display statistics (correlations) is the TCP error
-over the workspace before and after compensation (:func:`pkmcal.delta_study.calibration_workspace_error`),
+over the workspace before and after compensation
+(:func:`pkmcal.studies.rotary_delta.calibration_workspace_error`),
 from the identified parameters and their covariance. Figures are drawn with Matplotlib into PNG data URIs and
 the CSS is inline, so the report is one file that refers to nothing outside itself. Every text taken from the
 file is HTML-escaped. Keys added by later versions (``verdict``, ``warnings``, ``created``, per-pose residuals
@@ -28,7 +29,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from pkmcal.errors import PkmcalError
-from pkmcal.files import write_with
+from pkmcal.io.files import write_with
 from pkmcal.params import FloatArray
 
 #: Keys every calibration file written by ``identify`` has and the report cannot do without.
@@ -613,8 +614,8 @@ _CONSISTENT_MAX = 1.5
 
 def _tcp_section(cal: Mapping[str, Any]) -> str:
     """Figure, table and explanation of the TCP error over the workspace before and after compensation."""
-    from pkmcal.delta_calibration import calibration_from_dict
-    from pkmcal.delta_study import WORKSPACE_REPORT_POSES, calibration_workspace_error
+    from pkmcal.identification.calibration import calibration_from_dict
+    from pkmcal.studies.rotary_delta import WORKSPACE_REPORT_POSES, calibration_workspace_error
 
     try:
         calib = calibration_from_dict(dict(cal))

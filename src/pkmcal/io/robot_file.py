@@ -30,10 +30,12 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from pkmcal.delta_simplified import LENGTH_FIELDS, DeltaGeometry, forward_simplified, jacobian_simplified
 from pkmcal.errors import PkmcalError
+from pkmcal.robots.rotary_delta.classical import (
+    LENGTH_FIELDS,
+    DeltaGeometry,
+)
+from pkmcal.robots.rotary_delta.workspace import check_assembly
 
 #: Robot kinds this version reads.
 KINDS = ("delta",)
@@ -217,39 +219,6 @@ def _limits(table: object, source: str) -> tuple[tuple[float, float], ...]:
                 f"{source}: [limits] of joint {i + 1}: q_min_deg = {lo:g} must be below q_max_deg = {hi:g}"
             )
     return tuple((math.radians(lo), math.radians(hi)) for lo, hi in zip(*bounds, strict=True))
-
-
-def check_assembly(geometry: DeltaGeometry, source: str = "robot") -> None:
-    """Refuse a nominal robot that cannot be assembled at the reference pose ``q = 0`` (arms horizontal).
-
-    At ``q = 0`` the arm ends are ``R + L_A`` from the axis of symmetry and the plate's rod ends ``r``:
-    the rods reach only when ``L_B > R + L_A - r`` (and the pose must not be singular). A rod length or
-    an arm length mistyped (``rod_length = 100``) is blamed on the robot file here rather than on the
-    measurements later.
-
-    Raises
-    ------
-    PkmcalError
-        Naming ``source`` and the keys involved.
-    """
-    g = geometry
-    reach = g.base_radius + g.arm_length - g.platform_radius
-    try:
-        q0 = np.zeros((1, 3))
-        forward_simplified(q0, g)
-        jacobian_simplified(q0, g)
-    except PkmcalError as exc:
-        if g.rod_length <= abs(reach):
-            why = (
-                f"rod_length = {g.rod_length:g} mm is not longer than base_radius + arm_length - "
-                f"platform_radius = {reach:g} mm, the horizontal distance the rods must span"
-            )
-        else:
-            why = str(exc)
-        raise PkmcalError(
-            f"{source}: the robot of [geometry] cannot be assembled at q = 0 (arms horizontal): {why}; "
-            "check rod_length, arm_length, base_radius and platform_radius (mm)"
-        ) from exc
 
 
 def _degrees(angle: float) -> float:

@@ -18,10 +18,10 @@ from pkmcal.compensation import (
     tcp_standard_deviation,
 )
 from pkmcal.errors import PkmcalError
-from pkmcal.identification import LinearIdentification, global_sensitivity, identify_linear
-from pkmcal.nonlinear import NOISELESS_SIGMA, NonlinearIdentification, identify_nonlinear
+from pkmcal.identification.linear import LinearIdentification, global_sensitivity, identify_linear
+from pkmcal.identification.nonlinear import NOISELESS_SIGMA, NonlinearIdentification, identify_nonlinear
 from pkmcal.params import FloatArray
-from pkmcal.planar import (
+from pkmcal.robots.planar import (
     COMPLETE_LAYOUT,
     PAPER_BASE_PRIORITY,
     POSE_UNITS,

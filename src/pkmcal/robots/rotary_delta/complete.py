@@ -20,16 +20,16 @@ vector (rad), both in the base frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pkmcal import delta_simplified as simplified
-from pkmcal import rodplate
-from pkmcal.delta_simplified import DeltaGeometry, chain_frames
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout, as_points, pose_error
+from pkmcal.robots import rodplate
+from pkmcal.robots.rotary_delta import classical as simplified
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry, chain_frames
 from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector
 
 #: Rods in the paper's order: (chain, rod) = (1,1), (1,2), (2,1), (2,2), (3,1), (3,2).
@@ -179,7 +179,7 @@ def virtual_rod_errors(geometry: DeltaGeometry, dk: ArrayLike | None = None) -> 
     Returns
     -------
     dk_S : ndarray, shape (33,)
-        In the order of :data:`pkmcal.delta_simplified.CLASSICAL_LAYOUT`.
+        In the order of :data:`pkmcal.robots.rotary_delta.classical.CLASSICAL_LAYOUT`.
     """
     e = COMPLETE_LAYOUT.error_vector(dk, "complete errors dk")
     u, v = chain_frames()
@@ -401,48 +401,3 @@ def sensitivity_complete(q: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike | 
             cond.shape[0],
         )
     return np.linalg.solve(JX, Jk)
-
-
-@dataclass(frozen=True)
-class DeltaModel:
-    """The rotary Delta with a fixed nominal geometry (and tool), for generic compensation.
-
-    Implements :class:`pkmcal.compensation.CompensableModel`: ``n_op = n_q = 3``, ``n_X = 6``.
-    """
-
-    geometry: DeltaGeometry
-
-    def with_tool(self, tcp: ArrayLike) -> DeltaModel:
-        """The same robot with another tool ``tcp`` (plate frame, mm)."""
-        t = np.asarray(tcp, dtype=float)
-        return DeltaModel(replace(self.geometry, tcp=(float(t[0]), float(t[1]), float(t[2]))))
-
-    @property
-    def layout(self) -> ParameterLayout:
-        """The 51 complete errors."""
-        return COMPLETE_LAYOUT
-
-    @property
-    def operational_rows(self) -> tuple[int, ...]:
-        """The TCP position rows of ``dX``."""
-        return POSITION_ROWS
-
-    def inverse_simplified(self, x: FloatArray) -> FloatArray:
-        """``IPR_S`` with the nominal geometry, ``(N, 3) -> (N, 3)``."""
-        return simplified.inverse_simplified(x, self.geometry)
-
-    def inverse_jacobian_simplified(self, q: FloatArray) -> FloatArray:
-        """``J_S^m`` with the nominal geometry, ``(N, 3, 3)``."""
-        return simplified.inverse_jacobian_simplified(q, self.geometry)
-
-    def sensitivity_complete(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
-        """``S_C`` at the nominal geometry (plus ``dk``) and this tool, ``(N, 6, 51)``."""
-        return sensitivity_complete(q, self.geometry, dk)
-
-    def forward_operational(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
-        """TCP of the complete model with errors ``dk``, ``(N, 3) -> (N, 3)``."""
-        return forward_complete(q, self.geometry, dk).tcp
-
-    def inverse_complete(self, x: FloatArray, dk: FloatArray, q_start: FloatArray) -> FloatArray:
-        """Exact ``IPR_C`` of the model with errors ``dk`` from ``q_start``, ``(N, 3) -> (N, 3)``."""
-        return inverse_complete(x, self.geometry, dk, q_start=q_start).q

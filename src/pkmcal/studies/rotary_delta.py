@@ -9,9 +9,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from pkmcal import delta, delta_simplified
 from pkmcal.compensation import compensation_accuracy, tcp_standard_deviation
-from pkmcal.delta_calibration import (
+from pkmcal.errors import PkmcalError
+from pkmcal.identification.calibration import (
     WORKSPACE_Q_DEG,
     Calibration,
     CompensationMethod,
@@ -21,12 +21,14 @@ from pkmcal.delta_calibration import (
     simulate_measurements,
     workspace_joints,
 )
-from pkmcal.delta_identify import Validation, identify
-from pkmcal.delta_simplified import DeltaGeometry
-from pkmcal.errors import PkmcalError
-from pkmcal.nonlinear import NOISELESS_SIGMA
+from pkmcal.identification.nonlinear import NOISELESS_SIGMA
+from pkmcal.identification.registration import registration_tcp_variance
+from pkmcal.identification.workflow import Validation, identify
 from pkmcal.params import FloatArray
-from pkmcal.registration import registration_tcp_variance
+from pkmcal.robots.rotary_delta import RotaryDeltaComplete
+from pkmcal.robots.rotary_delta import classical as delta_simplified
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 #: Strategies compared, in plotting order. ``improved*``: the paper's method (first-order identification,
 #: approximated compensation); ``nonlinear*``: nonlinear identification and exact compensation.
@@ -156,11 +158,15 @@ def run_delta_study(config: DeltaStudyConfig | None = None) -> DeltaStudyResult:
             assert ident is not None
             kind = "full" if name == "nonlinear" else "positions"
             for key, pars in ((kind, ident.floor_parameters()), (f"{kind}_crb", ident.crb_parameters())):
-                sd = tcp_standard_deviation(delta.DeltaModel(gh), joints[name], cal[name].dk, *pars)
+                sd = tcp_standard_deviation(
+                    RotaryDeltaComplete.from_geometry(gh), joints[name], cal[name].dk, *pars
+                )
                 floor[h][key] = np.zeros_like(sd) if noiseless else sd
     h_long = max(cfg.tool_lengths)
     compensation = compensation_accuracy(
-        delta.DeltaModel(replace(g, tcp=(0.0, 0.0, -h_long))), targets[h_long], cal["nonlinear"].dk
+        RotaryDeltaComplete.from_geometry(replace(g, tcp=(0.0, 0.0, -h_long))),
+        targets[h_long],
+        cal["nonlinear"].dk,
     ) | {"tool_mm": h_long}
     return DeltaStudyResult(
         config=cfg,
@@ -298,7 +304,8 @@ def calibration_workspace_error(
     The predicted error after compensation (``after_sd_mm``) includes the uncertainty of the estimated
     robot parameters (``info["covariance"]``, at the compensated joints) and, when the calibration records
     it, that of the registration that defines its base frame (``info["registration"]["covariance"]``,
-    :func:`pkmcal.registration.registration_tcp_variance`, at the targets): the two are independent and
+    :func:`pkmcal.identification.registration.registration_tcp_variance`, at the targets): the two are
+    independent and
     their variances add. It does not include the robot's repeatability, model errors beyond the
     calibration's model, or the accuracy of the targets. Calibrations written before the registration's
     covariance was recorded give the robot parameters' term only.
@@ -306,7 +313,8 @@ def calibration_workspace_error(
     Parameters
     ----------
     calibration : Calibration
-        An identified robot, e.g. read back with :func:`pkmcal.delta_calibration.calibration_from_dict`;
+        An identified robot, e.g. read back with
+        :func:`pkmcal.identification.calibration.calibration_from_dict`;
         its ``info["covariance"]`` (parameters in display units) gives the prediction after compensation.
     n_targets : int
     seed : int
@@ -350,7 +358,7 @@ def calibration_workspace_error(
     if not idx:
         after = np.zeros(n_targets)
     elif calibration.model == "complete":
-        after = tcp_standard_deviation(delta.DeltaModel(g), q_c, dk, idx, C)
+        after = tcp_standard_deviation(RotaryDeltaComplete.from_geometry(g), q_c, dk, idx, C)
     else:
         S = delta_simplified.sensitivity_classical(q_c, g, dk)[:, :, list(idx)]
         after = np.sqrt(np.maximum(np.einsum("nij,jk,nik->n", S, C, S), 0.0))

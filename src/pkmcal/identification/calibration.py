@@ -2,7 +2,7 @@
 
 Pure computation (no files): :mod:`pkmcal.cli` reads and writes. A :class:`Calibration` is what
 ``pkmcal identify`` writes and ``pkmcal compensate`` reads; identification itself is in
-:mod:`pkmcal.delta_identify`.
+:mod:`pkmcal.identification.workflow`.
 """
 
 from __future__ import annotations
@@ -14,21 +14,21 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pkmcal import delta, delta_fast, delta_simplified
-from pkmcal.delta_simplified import CLASSICAL_LAYOUT, DeltaGeometry
 from pkmcal.errors import PkmcalError
-from pkmcal.identification import LinearIdentification
-from pkmcal.measurements import Measurements
+from pkmcal.identification.linear import LinearIdentification
+from pkmcal.io.measurements import Measurements
 from pkmcal.params import FloatArray, ParameterLayout, as_points
+from pkmcal.robots.rotary_delta import classical as delta_simplified
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta import fast as delta_fast
+from pkmcal.robots.rotary_delta.classical import CLASSICAL_LAYOUT, DeltaGeometry
+from pkmcal.robots.rotary_delta.workspace import WORKSPACE_BLOCK
+from pkmcal.robots.rotary_delta.workspace import WORKSPACE_Q_DEG as WORKSPACE_Q_DEG
+from pkmcal.robots.rotary_delta.workspace import workspace_joints as workspace_joints
 from pkmcal.rotations import rotation_matrix, rotation_vector
 
 Model = Literal["complete", "simplified"]
 MODELS: tuple[Model, ...] = ("complete", "simplified")
-
-#: Joint range sampled for poses spread over the workspace (deg).
-WORKSPACE_Q_DEG = (-45.0, 30.0)
-#: Poses whose simplified Jacobian is worse conditioned than this are not used.
-WORKSPACE_COND_MAX = 10.0
 
 #: Default measurement noise assumed by identification when none is given.
 DEFAULT_SIGMA_MM = 0.01
@@ -51,66 +51,6 @@ def layout_of(model: Model) -> ParameterLayout:
     if model == "simplified":
         return CLASSICAL_LAYOUT
     raise PkmcalError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
-
-
-def workspace_joints(
-    geometry: DeltaGeometry,
-    n: int,
-    rng: np.random.Generator,
-    *,
-    progress: Callable[[float], None] | None = None,
-) -> FloatArray:
-    """``n`` joint configurations spread over the workspace, shape (n, 3) (rad).
-
-    Joints are drawn uniformly in :data:`WORKSPACE_Q_DEG` for each arm; configurations where the simplified
-    model has no solution or its Jacobian has a condition number above :data:`WORKSPACE_COND_MAX` (near a
-    singularity) are drawn again. Batched: the Jacobians and condition numbers of a whole draw at once.
-
-    Parameters
-    ----------
-    progress : callable, optional
-        Called with the fraction of the ``n`` configurations found so far, in [0, 1].
-    """
-    if n < 1:
-        raise PkmcalError(f"number of poses must be >= 1, got {n}")
-    lo, hi = np.radians(WORKSPACE_Q_DEG)
-    out = np.empty((0, 3))
-    for _ in range(100):
-        q = rng.uniform(lo, hi, size=(2 * (n - out.shape[0]) + 8, 3))
-        ok = np.zeros(q.shape[0], dtype=bool)
-        for a in range(0, q.shape[0], WORKSPACE_BLOCK):
-            _mark_well_conditioned(q, geometry, a, min(q.shape[0], a + WORKSPACE_BLOCK), ok)
-            if progress is not None:
-                progress(min(1.0, (out.shape[0] + int(np.count_nonzero(ok))) / n))
-        out = np.concatenate([out, q[ok]])[:n]
-        if out.shape[0] == n:
-            return out
-    raise PkmcalError(
-        f"could not find {n} well-conditioned poses in q = {WORKSPACE_Q_DEG} deg for this geometry"
-    )
-
-
-#: Configurations per batch in :func:`workspace_joints`.
-WORKSPACE_BLOCK = 8192
-
-
-def _mark_well_conditioned(q: FloatArray, geometry: DeltaGeometry, a: int, b: int, ok: np.ndarray) -> None:
-    """Set ``ok[a:b]`` for the configurations where the simplified model is solvable and well conditioned.
-
-    The batched Jacobian raises for a whole batch when one configuration fails: then the batch is split
-    in two, down to that configuration, so a few failures cost a few extra batches.
-    """
-    try:
-        J = delta_simplified.jacobian_simplified(q[a:b], geometry)
-    except PkmcalError:
-        if b - a == 1:
-            ok[a] = False
-            return
-        mid = (a + b) // 2
-        _mark_well_conditioned(q, geometry, a, mid, ok)
-        _mark_well_conditioned(q, geometry, mid, b, ok)
-        return
-    ok[a:b] = np.linalg.cond(J) < WORKSPACE_COND_MAX
 
 
 def random_errors(
@@ -326,8 +266,9 @@ MAX_CALIBRATION_VALUE = 1e6
 
 
 def calibration_from_dict(data: dict[str, Any], source: str = "calibration") -> Calibration:
-    """Read back a calibration file written by ``pkmcal identify`` (``pkmcal.delta_identify.identify``)."""
-    from pkmcal.robotfile import robot_from_dict
+    """Read back a calibration file written by ``pkmcal identify``
+    (``pkmcal.identification.workflow.identify``)."""
+    from pkmcal.io.robot_file import robot_from_dict
 
     try:
         model = data["model"]

@@ -28,7 +28,7 @@ import scipy.optimize
 from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
-from pkmcal.identification import (
+from pkmcal.identification.linear import (
     DEFAULT_MAX_STD,
     DEFAULT_RANK_TOL,
     Identifiability,
@@ -142,7 +142,7 @@ def select_free(
     ----------
     S_w : ndarray, shape (M, n)
         Weighted Jacobian (rows divided by their noise standard deviation), or its triangular factor
-        (:func:`pkmcal.identification.triangular_factor`): the result depends only on ``S_w^T S_w``.
+        (:func:`pkmcal.identification.linear.triangular_factor`): the result depends only on ``S_w^T S_w``.
     layout : ParameterLayout
     max_std : dict
         Largest standard deviation (internal units, by unit ``"mm"``/``"rad"``) of a freed parameter.
@@ -221,7 +221,7 @@ def identify_nonlinear(
     -----
     Memory: the Jacobian is held once (plus the copy ``least_squares`` makes); the identifiability, the
     free set and the covariances come from its triangular factor
-    (:func:`pkmcal.identification.triangular_factor`), computed by blocks of rows.
+    (:func:`pkmcal.identification.linear.triangular_factor`), computed by blocks of rows.
 
     Raises
     ------

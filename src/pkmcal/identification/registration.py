@@ -1,8 +1,10 @@
 """Uncertainty of a registration: the base-from-tracker transform fitted to corresponding points.
 
-The registration (:func:`pkmcal.delta_problem.fit_rigid`) maps tracker coordinates to the robot's base frame,
+The registration (:func:`pkmcal.identification.problem.fit_rigid`) maps tracker coordinates to the robot's
+base frame,
 ``p_base = R p_tracker + t``. Its error is a small perturbation in pkmcal's frame parameterisation
-(:meth:`pkmcal.delta_problem.RigidTransform.perturbed`): ``R -> Rot(w) R``, ``t -> t + dt`` with the six
+(:meth:`pkmcal.identification.problem.RigidTransform.perturbed`): ``R -> Rot(w) R``, ``t -> t + dt`` with the
+six
 parameters ``[w, dt]`` (rotation vector in rad, translation in mm). To first order a point moves by
 
 .. math:: \\delta p_{base} = w \\times (R p_{tracker}) + \\delta t = w \\times (p_{base} - t) + \\delta t,
@@ -20,8 +22,8 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pkmcal.delta_problem import RigidTransform
 from pkmcal.errors import PkmcalError
+from pkmcal.identification.problem import RigidTransform
 from pkmcal.params import FloatArray
 
 __all__ = [
@@ -45,7 +47,8 @@ class RegistrationCovariance:
     ----------
     matrix : ndarray, shape (6, 6)
         Covariance of ``[w, dt]`` (rad, rad, rad, mm, mm, mm), the perturbation of
-        :meth:`~pkmcal.delta_problem.RigidTransform.perturbed`; its rotation is about ``rotation_about_mm``.
+        :meth:`~pkmcal.identification.problem.RigidTransform.perturbed`; its rotation is about
+        ``rotation_about_mm``.
     sigma_mm : float
         Isotropic noise of one registration point (mm) the covariance is scaled with.
     sigma_source : {"stated", "residuals"}
@@ -80,7 +83,7 @@ def rigid_fit_covariance(
     residuals: ArrayLike,
     sigma_mm: float | None = None,
 ) -> RegistrationCovariance:
-    """First-order covariance of a registration fitted by :func:`pkmcal.delta_problem.fit_rigid`.
+    """First-order covariance of a registration fitted by :func:`pkmcal.identification.problem.fit_rigid`.
 
     Linearising the point equations ``b_k = Rot(w) R a_k + t + dt`` at the fit,
     ``b_k - (R a_k + t) = -[R a_k]_x w + dt``, gives the 3K x 6 Jacobian ``J`` with rows

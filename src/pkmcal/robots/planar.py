@@ -455,18 +455,18 @@ class PlanarModel:
         """The operational coordinate is ``x``, row 0 of ``dX``."""
         return (0,)
 
-    def inverse_simplified(self, x: FloatArray) -> FloatArray:
+    def inverse_nominal(self, x: FloatArray) -> FloatArray:
         """Eq. (35) with nominal ``k_S``; ``(N, 1) -> (N, 1)``."""
         return inverse_simplified(np.asarray(x)[:, 0], self.geometry.simplified())[:, None]
 
-    def inverse_jacobian_simplified(self, q: FloatArray) -> FloatArray:
+    def inverse_jacobian_nominal(self, q: FloatArray) -> FloatArray:
         """Eq. (37) with nominal ``k_S``; shape ``(N, 1, 1)``."""
         return inverse_jacobian_simplified(np.asarray(q)[:, 0], self.geometry.simplified())[:, None, None]
 
     def _geometry(self, dk: FloatArray | None) -> PlanarGeometry:
         return self.geometry if dk is None else self.geometry.perturbed(dk)
 
-    def sensitivity_complete(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
+    def sensitivity(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
         """Eq. (67) at the nominal geometry (plus ``dk``) and this tool; shape ``(N, 3, 9)``."""
         return sensitivity_complete(np.asarray(q)[:, 0], self._geometry(dk), self.h)
 
@@ -474,7 +474,10 @@ class PlanarModel:
         """TCP x of the complete model with errors ``dk``; ``(N, 1) -> (N, 1)``."""
         return forward_complete(np.asarray(q)[:, 0], self._geometry(dk), self.h).x[:, None]
 
-    def inverse_complete(self, x: FloatArray, dk: FloatArray, q_start: FloatArray) -> FloatArray:
+    def inverse_joints(
+        self, x: FloatArray, dk: FloatArray | None = None, *, q_start: FloatArray | None = None
+    ) -> FloatArray:
         """Exact inverse of the model with errors ``dk``; ``(N, 1) -> (N, 1)``."""
         g = self._geometry(dk)
-        return inverse_complete(np.asarray(x)[:, 0], g, self.h, np.asarray(q_start)[:, 0])[:, None]
+        q0 = self.inverse_nominal(x) if q_start is None else np.asarray(q_start)
+        return inverse_complete(np.asarray(x)[:, 0], g, self.h, q0[:, 0])[:, None]

@@ -32,14 +32,15 @@ The 54 complete errors, in order (:data:`COMPLETE_LAYOUT`): for each rod (1,1), 
 tilt{i}_t`` (rad), ``o{i}`` (mm), ``s{i}`` (dimensionless, unit ``"1"``).
 
 The complete pose is ``X = [x, y, z, alpha_x, alpha_y, alpha_z]``: the nozzle (mm) and the plate rotation
-vector (rad), both in the base frame, as for the rotary Delta (:mod:`pkmcal.delta`). The forward model is
-Newton on the six rod equations (:func:`pkmcal.rodplate.solve_forward`); the sensitivity ``S_C`` is
+vector (rad), both in the base frame, as for the rotary Delta (:mod:`pkmcal.robots.rotary_delta.complete`).
+The forward model is
+Newton on the six rod equations (:func:`pkmcal.robots.rodplate.solve_forward`); the sensitivity ``S_C`` is
 eq. (21) by the implicit-function theorem on the rod equations.
 
 At the nominal geometry (a perfect printer) the effector never rotates and the inverse is closed form per
 tower: :func:`inverse_nominal` (the firmware's formula, batched) and :func:`compensate_first_order` (the
 paper's eqs. 29-33 in closed form) are the compensation's fast path. The classical (virtual-rod) model
-that firmware holds is :mod:`pkmcal.linear_delta_classical`.
+that firmware holds is :mod:`pkmcal.robots.linear_delta.classical`.
 
 Structural rank at the nominal geometry (60 well-spread poses, ``tests/test_linear_delta.py``): 33 of 54
 from full poses, 30 from nozzle positions only. Null directions: per rod, both ends moved by the same
@@ -51,15 +52,15 @@ moved down by as much (3); from positions only also the six effector ends turned
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pkmcal import rodplate
 from pkmcal.errors import PkmcalError
 from pkmcal.params import INTERNAL_UNITS, FloatArray, ParameterLayout, as_points, pose_error
+from pkmcal.robots import rodplate
 from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector
 
 #: Angles ``theta_i`` of towers A, B, C (rad).
@@ -605,7 +606,8 @@ def forward_pose(
 ) -> LinearDeltaPose:
     """Complete forward model: joints to nozzle position and effector rotation.
 
-    Newton on the six rod equations (eq. 2) with ``J_X`` of eq. (18) (:func:`pkmcal.rodplate.solve_forward`),
+    Newton on the six rod equations (eq. 2) with ``J_X`` of eq. (18)
+    (:func:`pkmcal.robots.rodplate.solve_forward`),
     started from :func:`virtual_columns`, until every rod length is met to ``tol`` mm.
 
     Parameters
@@ -641,7 +643,7 @@ def inverse_joints(
     """Complete inverse model: nozzle position to joints and effector rotation (exact).
 
     The effector rotation is unknown and couples the towers: Newton on ``(q, alpha)`` for the six rod
-    equations (:func:`pkmcal.rodplate.solve_inverse`), started from the closed-form inverse of
+    equations (:func:`pkmcal.robots.rodplate.solve_inverse`), started from the closed-form inverse of
     :func:`virtual_columns` (exact, with no iteration, for pairs with equal errors).
 
     Parameters
@@ -907,52 +909,6 @@ def workspace_joints(
     raise PkmcalError(f"could not find {n} well-conditioned poses in the print cylinder of this geometry")
 
 
-@dataclass(frozen=True)
-class LinearDeltaModel:
-    """The linear Delta with a fixed nominal geometry (and nozzle), for generic compensation.
-
-    Implements :class:`pkmcal.compensation.CompensableModel`: ``n_op = n_q = 3``, ``n_X = 6``, the 54
-    complete errors.
-    """
-
-    geometry: LinearDeltaGeometry
-
-    def with_tool(self, tcp: ArrayLike) -> LinearDeltaModel:
-        """The same printer with another nozzle ``tcp`` (effector frame, mm)."""
-        t = np.asarray(tcp, dtype=float)
-        return LinearDeltaModel(replace(self.geometry, tcp=(float(t[0]), float(t[1]), float(t[2]))))
-
-    @property
-    def layout(self) -> ParameterLayout:
-        """The 54 complete errors."""
-        return COMPLETE_LAYOUT
-
-    @property
-    def operational_rows(self) -> tuple[int, ...]:
-        """The nozzle position rows of ``dX``."""
-        return POSITION_ROWS
-
-    def inverse_simplified(self, x: FloatArray) -> FloatArray:
-        """:func:`inverse_nominal`, ``(N, 3) -> (N, 3)``."""
-        return inverse_nominal(x, self.geometry)
-
-    def inverse_jacobian_simplified(self, q: FloatArray) -> FloatArray:
-        """:func:`inverse_jacobian_nominal`, ``(N, 3, 3)``."""
-        return inverse_jacobian_nominal(q, self.geometry)
-
-    def sensitivity_complete(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
-        """``S_C`` at the nominal geometry (plus ``dk``) and this nozzle, ``(N, 6, 54)``."""
-        return sensitivity_complete(q, self.geometry, dk)
-
-    def forward_operational(self, q: FloatArray, dk: FloatArray | None = None) -> FloatArray:
-        """Nozzle of the complete model with errors ``dk``, ``(N, 3) -> (N, 3)``."""
-        return forward_pose(q, self.geometry, dk).tcp
-
-    def inverse_complete(self, x: FloatArray, dk: FloatArray, q_start: FloatArray) -> FloatArray:
-        """Exact inverse of the model with errors ``dk`` from ``q_start``, ``(N, 3) -> (N, 3)``."""
-        return inverse_joints(x, self.geometry, dk, q_start=q_start).q
-
-
 #: ``|det K| / prod |k_i|`` at or below which the parallelograms do not hold the effector's orientation
 #: (:func:`compensate_first_order`).
 ORIENTATION_TOL = 1e-9
@@ -961,7 +917,8 @@ ORIENTATION_TOL = 1e-9
 def compensate_first_order(x: ArrayLike, geometry: LinearDeltaGeometry, dk: ArrayLike) -> FloatArray:
     """The paper's approximated complete inverse (eqs. 29-33) at the nominal geometry, in closed form.
 
-    Equal to :func:`pkmcal.compensation.compensate_approximate` with :class:`LinearDeltaModel` (the same
+    Equal to :func:`pkmcal.compensation.compensate_approximate` with
+    :class:`pkmcal.robots.linear_delta.LinearDeltaComplete` (the same
     equations), without its Newton forward solutions and 6 x 6 solves: at the nominal geometry the pose of
     ``q = IPR(x)`` is known (nozzle ``x``, effector not rotated) and both rods of a pair are parallel,
     ``e_i = x - t - (R - r) u_i - q_i z``. With ``r_ij`` the row of ``J_kC dk`` of rod ``(i, j)``, the

@@ -28,7 +28,7 @@ from typing import IO, Any
 import numpy as np
 
 from pkmcal.errors import PkmcalError
-from pkmcal.files import write_with
+from pkmcal.io.files import write_with
 from pkmcal.params import FloatArray
 
 JOINT_COLUMNS = ("q1", "q2", "q3")

@@ -21,11 +21,12 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pkmcal import delta, delta_simplified
-from pkmcal.delta_simplified import CLASSICAL_LAYOUT, DeltaGeometry
 from pkmcal.errors import PkmcalError
-from pkmcal.measurements import Measurements
+from pkmcal.io.measurements import Measurements
 from pkmcal.params import FloatArray, ParameterLayout
+from pkmcal.robots.rotary_delta import classical as delta_simplified
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import CLASSICAL_LAYOUT, DeltaGeometry
 from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector, skew
 
 Model = Literal["complete", "simplified"]

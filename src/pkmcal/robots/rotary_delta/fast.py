@@ -1,6 +1,7 @@
 """Fast compensation for the rotary Delta: the paper's approximation in closed form, and exact Newton.
 
-The generic path (:func:`pkmcal.compensation.compensate_approximate` with :class:`pkmcal.delta.DeltaModel`)
+The generic path (:func:`pkmcal.compensation.compensate_approximate` with
+:class:`pkmcal.robots.rotary_delta.RotaryDeltaComplete`)
 is the reference: it solves ``FPR_C`` by Newton, forms the 6 x 51 ``J_kC`` and inverts ``J_S``. Here the
 same mathematics is written for the rotary Delta at its nominal geometry, where everything is explicit:
 
@@ -24,10 +25,10 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pkmcal import delta
-from pkmcal.delta_simplified import DeltaGeometry, chain_frames
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, as_points
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import DeltaGeometry, chain_frames
 from pkmcal.rotations import rotation_matrix
 
 Backend = Literal["auto", "numpy", "numba"]
@@ -49,7 +50,7 @@ def inverse_simplified_nominal(x: FloatArray, g: DeltaGeometry) -> tuple[FloatAr
     For chain ``i`` with ``c = x - t + r v_i - P_i`` the virtual rod closes when
     ``a cos q + b sin q = K`` with ``a = c . v_i``, ``b = c . z``, ``K = (|c|^2 + L_A^2 - L_B^2) / (2 L_A)``;
     elbows outward: ``q = atan2(b, a) + arccos(K / hypot(a, b))`` (the root of
-    :func:`pkmcal.delta_simplified.inverse_simplified`).
+    :func:`pkmcal.robots.rotary_delta.classical.inverse_simplified`).
 
     Returns
     -------
@@ -151,7 +152,7 @@ def _use_numba(backend: Backend) -> bool:
 
 
 def _raise_status(status: np.ndarray, x: FloatArray, what: str) -> None:
-    from pkmcal import delta_kernels as K
+    from pkmcal.robots.rotary_delta import kernels as K
 
     bad = np.nonzero(status != K.OK)[0]
     if bad.size == 0:
@@ -171,7 +172,8 @@ def compensate_approximate(
     """The paper's approximated complete inverse (eqs. 29-33) for the rotary Delta, batched.
 
     Same result as :func:`pkmcal.compensation.compensate_approximate` with
-    :class:`pkmcal.delta.DeltaModel` (to rounding), an order of magnitude and more faster.
+    :class:`pkmcal.robots.rotary_delta.RotaryDeltaComplete` (to rounding), an order of magnitude and more
+    faster.
 
     Parameters
     ----------
@@ -201,7 +203,7 @@ def _approximate(xa: FloatArray, g: DeltaGeometry, dk: ArrayLike, backend: Backe
     """:func:`compensate_approximate` on checked targets; errors are labelled ``what``."""
     dbp, da, dl, dbeta = _dk_blocks(dk)
     if _use_numba(backend):
-        from pkmcal import delta_kernels
+        from pkmcal.robots.rotary_delta import kernels as delta_kernels
 
         q_out = np.empty_like(xa)
         status = np.zeros(xa.shape[0], dtype=np.int64)
@@ -303,7 +305,7 @@ def compensate_exact(
     RbPm = (Rb @ Pm)[_RODS_I]  # (6, 3, 3)
     # Arm-frame rod end rotated by Q(q): [ax, ay cos q - az sin q, ay sin q + az cos q].
     if numba:
-        from pkmcal import delta_kernels
+        from pkmcal.robots.rotary_delta import kernels as delta_kernels
 
         q_out = np.empty_like(xa)
         status = np.zeros(n, dtype=np.int64)

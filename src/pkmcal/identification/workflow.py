@@ -1,8 +1,9 @@
 """Identifying a Delta from real measurements: targets, tracker frame, priors, outliers, validation.
 
-Builds a :class:`pkmcal.delta_problem.DeltaProblem`, solves it first order and (by default) nonlinearly,
+Builds a :class:`pkmcal.identification.problem.DeltaProblem`, solves it first order and (by default)
+nonlinearly,
 detects bad poses from the standardised residuals, cross-validates on poses not used for the fit, and
-returns a :class:`pkmcal.delta_calibration.Calibration` whose ``info`` is the calibration file.
+returns a :class:`pkmcal.identification.calibration.Calibration` whose ``info`` is the calibration file.
 """
 
 from __future__ import annotations
@@ -14,8 +15,8 @@ from typing import Any, Literal
 import numpy as np
 import scipy.stats
 
-from pkmcal import delta
-from pkmcal.delta_calibration import (
+from pkmcal.errors import PkmcalError
+from pkmcal.identification.calibration import (
     DEFAULT_SIGMA_DEG,
     DEFAULT_SIGMA_MM,
     METHODS,
@@ -24,18 +25,18 @@ from pkmcal.delta_calibration import (
     Method,
     Model,
 )
-from pkmcal.delta_problem import FRAME_LAYOUT, DeltaProblem, Prior, RigidTransform, fit_rigid
-from pkmcal.delta_simplified import CLASSICAL_LAYOUT, DeltaGeometry
-from pkmcal.errors import PkmcalError
-from pkmcal.identification import (
+from pkmcal.identification.linear import (
     LINEAR_RANK_TOL,
     LinearIdentification,
     analyse_identifiability,
     identify_linear,
 )
-from pkmcal.measurements import Measurements
-from pkmcal.nonlinear import NonlinearIdentification, identify_nonlinear
+from pkmcal.identification.nonlinear import NonlinearIdentification, identify_nonlinear
+from pkmcal.identification.problem import FRAME_LAYOUT, DeltaProblem, Prior, RigidTransform, fit_rigid
+from pkmcal.io.measurements import Measurements
 from pkmcal.params import FloatArray, ParameterLayout
+from pkmcal.robots.rotary_delta import complete as delta
+from pkmcal.robots.rotary_delta.classical import CLASSICAL_LAYOUT, DeltaGeometry
 from pkmcal.rotations import rotation_vector
 
 Frame = Literal["base", "tracker"]
@@ -117,7 +118,8 @@ def identify(
         ``registration`` when given (then held), else estimated jointly with the geometry from an initial
         rigid fit of the measured points to the nominal model.
     registration : RigidTransform, optional
-        Base-from-tracker transform from registration points (:func:`pkmcal.delta_problem.fit_rigid`).
+        Base-from-tracker transform from registration points
+        (:func:`pkmcal.identification.problem.fit_rigid`).
     fix : mapping, optional
         ``{name: value}`` (display units: mm, deg): parameters held at a known value.
     priors : mapping, optional
@@ -641,7 +643,7 @@ def _info(
     spec: _Spec, m: Measurements, fit: _Fit, geometry: DeltaGeometry, sigma_mm: float, sigma_deg: float
 ) -> dict[str, Any]:
     """The calibration file (see ``docs/formats.md``)."""
-    from pkmcal.robotfile import robot_to_dict
+    from pkmcal.io.robot_file import robot_to_dict
 
     problem = fit.problem
     lay = problem.layout
@@ -1029,7 +1031,7 @@ def expected_rank(spec: _Spec, m: Measurements) -> int:
     """Numerical rank of the free columns (the robot's parameters, and the frame's when it is estimated)
     that :data:`EXPECTED_RANK_POSES` well-spread noiseless poses of the nominal robot give, with the same
     measured quantities, model, fixed and chosen parameters (the first-order rank tolerance)."""
-    from pkmcal.delta_calibration import simulate_measurements, workspace_joints
+    from pkmcal.identification.calibration import simulate_measurements, workspace_joints
 
     g = spec.geometry
     q = workspace_joints(g, EXPECTED_RANK_POSES, np.random.default_rng(0))

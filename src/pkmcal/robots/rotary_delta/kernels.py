@@ -1,7 +1,8 @@
 """Compiled kernels (Numba) for Delta compensation at controller rates.
 
 One target per loop iteration, two cores through ``prange``; the same mathematics as the NumPy code of
-:mod:`pkmcal.delta_fast`, which stays the reference in the tests. Each kernel returns a status per target
+:mod:`pkmcal.robots.rotary_delta.fast`, which stays the reference in the tests. Each kernel returns a status
+per target
 (0 ok, 1 out of reach, 2 singular, 3 not converged) so that the caller raises a clear error.
 """
 

@@ -30,7 +30,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
-from pkmcal.linear_delta import (
+from pkmcal.params import FloatArray, as_points, pose_error
+from pkmcal.robots.linear_delta.complete import (
     COMPLETE_LAYOUT,
     TOWER_ANGLES,
     LinearDeltaGeometry,
@@ -39,7 +40,6 @@ from pkmcal.linear_delta import (
     tower_frames,
     virtual_columns,
 )
-from pkmcal.params import FloatArray, as_points, pose_error
 from pkmcal.rotations import left_jacobian, rotation_matrix
 
 _Z = np.array([0.0, 0.0, 1.0])
@@ -182,7 +182,7 @@ def inverse_jacobian_classical(
     ------
     PkmcalError
         At a serial singularity: a rod orthogonal to its carriage's motion (``|n_i . w_i| <= 1e-7 L_i``,
-        :data:`pkmcal.linear_delta.SERIAL_TOL`).
+        :data:`pkmcal.robots.linear_delta.complete.SERIAL_TOL`).
     """
     qa = as_points(q, "joints q")
     return columns(geometry, dk, tilt=tilt).inverse_jacobian(qa)
@@ -237,7 +237,7 @@ def classical_from_complete(
 ) -> FloatArray:
     """The classical errors of the virtual-rod approximation of the complete errors ``dk`` (54,).
 
-    The virtual column of tower ``i`` (:func:`pkmcal.linear_delta.virtual_columns`: through
+    The virtual column of tower ``i`` (:func:`pkmcal.robots.linear_delta.complete.virtual_columns`: through
     ``P_i - r u_i + mean_j(da_ij - db_ij)`` along the rail, mean rod length) is written as the classical
     column: its bed point gives ``radius_i`` and ``angle_i``, the height of that point along the column
     joins the joint offset, the tilt is kept when ``tilt``. Exact (the classical model then equals the
