@@ -38,6 +38,31 @@ def model_of(robot: Robot, model: str = "complete") -> RobotModel:
     return get_kind(robot.kind).model(robot, model)
 
 
+def as_robot(obj: object) -> Robot:
+    """``obj`` as a :class:`Robot`: a Robot, a model's robot, or a kind's geometry that carries its tool.
+
+    Raises
+    ------
+    PkmcalError
+        For anything else, naming what was given.
+    """
+    if isinstance(obj, Robot):
+        return obj
+    if isinstance(obj, RobotModel):
+        return obj.robot
+    for kind in _KINDS.values():
+        if kind.robot_of is not None and isinstance(obj, kind.geometry_type):
+            return kind.robot_of(obj)
+    raise PkmcalError(f"expected a robot (pkmcal.robots.Robot), got {type(obj).__name__}")
+
+
+def as_model(obj: object, model: str = "complete") -> RobotModel:
+    """``obj`` (a :class:`RobotModel`, a :class:`Robot` or a kind's geometry) as the model ``model``."""
+    if isinstance(obj, RobotModel) and obj.model == get_kind(obj.kind).model_name(model):
+        return obj
+    return model_of(as_robot(obj), model)
+
+
 # The kinds: one registration line each.
 from pkmcal.robots import rotary_delta  # noqa: E402
 
@@ -46,4 +71,15 @@ from pkmcal.robots import linear_delta  # noqa: E402
 
 register(linear_delta.KIND)
 
-__all__ = ["Kind", "Pose", "Robot", "RobotModel", "get_kind", "kinds", "model_of", "register"]
+__all__ = [
+    "Kind",
+    "Pose",
+    "Robot",
+    "RobotModel",
+    "as_model",
+    "as_robot",
+    "get_kind",
+    "kinds",
+    "model_of",
+    "register",
+]

@@ -164,6 +164,9 @@ class RobotModel(abc.ABC):
     #: Rows of ``X`` a target gives (eq. 31): 3 for the Deltas, 4 for an H4, 6 for a hexapod.
     operational_rows: ClassVar[tuple[int, ...]] = POSITION_ROWS
 
+    #: The kind's own geometry object for its kinematics (with the robot's tool), set by the kind.
+    geometry: Any
+
     def __init__(self, robot: Robot) -> None:
         if robot.kind != self.kind:
             raise PkmcalError(f"a {self.kind} model cannot hold a {robot.kind} robot")
@@ -339,6 +342,10 @@ class Kind:
         Other accepted model names (``"classical"`` for ``"simplified"``, ...).
     joint_display : str
         Unit of the joints in the measurement files: ``"deg"`` or ``"mm"``.
+    robot_of : callable, optional
+        ``geometry -> Robot`` for a kind whose geometry object also carries a tool and targets (the
+        rotary Delta's :class:`~pkmcal.robots.rotary_delta.classical.DeltaGeometry`), so that library calls
+        may pass that object where a :class:`Robot` is expected.
     """
 
     name: str
@@ -350,6 +357,7 @@ class Kind:
     default_robot: Callable[[], Robot]
     aliases: Mapping[str, str] = field(default_factory=dict)
     joint_display: str = "deg"
+    robot_of: Callable[[Any], Robot] | None = None
 
     def model_name(self, name: str) -> str:
         """The canonical model name of ``name`` (an alias resolved), or a clear error."""

@@ -207,6 +207,7 @@ KIND = Kind(
     default_robot=default_robot,
     aliases={"classical": "simplified"},
     joint_display="deg",
+    robot_of=robot_of,
 )
 
 __all__ = [
