@@ -1,4 +1,4 @@
-"""Draw the convention figure of docs/conventions.md: `python docs/figures.py` (writes docs/img/)."""
+"""Draw the convention figures of docs/conventions.md: `python docs/figures.py` (writes docs/img/)."""
 
 from pathlib import Path
 
@@ -8,12 +8,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from pkmcal.robots.linear_delta import complete as linear
 from pkmcal.robots.rodplate import plate_points
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta.classical import CHAIN_ANGLES, DeltaGeometry
 
 
-def main() -> None:
+def delta_figure() -> None:
+    """The rotary Delta: docs/img/delta_conventions.png."""
     g = DeltaGeometry()
     q = np.radians([[-25.0, -10.0, 5.0]])
     p = delta.parts(g)
@@ -65,6 +67,101 @@ def main() -> None:
     out = Path(__file__).parent / "img" / "delta_conventions.png"
     fig.savefig(out, dpi=110)
     print(f"wrote {out}")
+
+
+LINEAR_TARGET = (50.0, -30.0, 60.0)  # nozzle target of the linear-Delta figure (mm)
+
+
+def linear_delta_figure() -> None:
+    """The linear Delta: docs/img/linear_delta_conventions.png (nominal printer, nozzle at LINEAR_TARGET)."""
+    g = linear.LinearDeltaGeometry()
+    q = linear.inverse_nominal(np.array([LINEAR_TARGET]), g)
+    p = linear.parts(g)
+    pose = linear.forward_pose(q, g)
+    A, _ = linear.rod_ends(q, p)
+    B = plate_points(pose.tcp, pose.R, p.b, p.tool)
+    A, B, C, qv = A[0], B[0], pose.tcp[0], q[0]
+    Op = C - p.tool
+    u, t = linear.tower_frames()
+    rail_top = 1.2 * float(np.max(qv))
+    fig, (top, side) = plt.subplots(1, 2, figsize=(13, 6.5), constrained_layout=True)
+    ring = np.linspace(0.0, 2.0 * np.pi, 200)
+    top.fill(g.print_radius * np.cos(ring), g.print_radius * np.sin(ring), color="0.93", zorder=0)
+    top.text(
+        0, -g.print_radius + 8, f"print disc, radius {g.print_radius:g}", fontsize=8, color="0.4", ha="center"
+    )
+    for k, (i, _) in enumerate(linear.RODS):
+        for ax, (a, b) in ((top, (0, 1)), (side, (0, 2))):
+            ax.plot([A[k, a], B[k, a]], [A[k, b], B[k, b]], color=f"C{i - 1}", lw=1.5)
+    for i in range(3):
+        P, name = p.P[i], "ABC"[i]
+        top.plot(*P[:2], "ks", ms=6)
+        top.plot(*A[[2 * i, 2 * i + 1]][:, :2].T, color=f"C{i}", lw=4, alpha=0.6)
+        top.annotate("", P[:2] + 60 * u[i, :2], P[:2], arrowprops={"arrowstyle": "->", "color": "k"})
+        top.annotate("", P[:2] + 60 * t[i, :2], P[:2], arrowprops={"arrowstyle": "->", "color": "0.5"})
+        top.text(*(P[:2] + 68 * u[i, :2]), f"$u_{i + 1}$", fontsize=11, ha="center", va="center")
+        top.text(*(P[:2] + 70 * t[i, :2]), f"$t_{i + 1}$", fontsize=11, color="0.4", ha="center", va="center")
+        top.text(
+            *(P[:2] + 122 * u[i, :2]),
+            f"tower {name}: $P_{i + 1}$\n$\\theta_{i + 1}$ = {np.degrees(linear.TOWER_ANGLES[i]):.0f}°",
+            fontsize=9,
+            ha="center",
+            va="center",
+        )
+        for j in (0, 1):
+            k = 2 * i + j
+            top.text(*A[k, :2], f" $A_{{{i + 1}{j + 1}}}$", fontsize=8)
+            top.text(*B[k, :2], f" $B_{{{i + 1}{j + 1}}}$", fontsize=8)
+        # Side view: the rail from the bed up, the carriage's joint midpoint at height q_i.
+        mid = 0.5 * (A[2 * i] + A[2 * i + 1])
+        side.plot([P[0], P[0]], [0.0, rail_top], color="0.3", lw=3, alpha=0.4)
+        side.plot(*mid[[0, 2]], "ks", ms=6)
+        side.text(P[0] + 6, mid[2] + 10, f"tower {name}: $q_{i + 1}$ = {qv[i]:.1f}", fontsize=8)
+    # The firmware's delta radius R - r: from the centre to a virtual column (tower B's).
+    V = g.delta_radius * u[1]
+    top.plot([0, V[0]], [0, V[1]], color="0.45", lw=1, ls=":")
+    top.plot(*V[:2], "o", mfc="white", mec="0.45", ms=5)
+    top.text(*(0.62 * V[:2] + [6, -16]), f"R - r = {g.delta_radius:g}", fontsize=8, color="0.3")
+    top.plot(*B[[0, 1, 2, 3, 4, 5, 0]][:, :2].T, color="0.3", lw=0.8)
+    top.plot(*C[:2], "r*", ms=10)
+    top.annotate("", (90, 0), (0, 0), arrowprops={"arrowstyle": "->", "lw": 2})
+    top.annotate("", (0, 90), (0, 0), arrowprops={"arrowstyle": "->", "lw": 2})
+    top.text(95, -12, "x")
+    top.text(-14, 95, "y")
+    top.set_xlim(-300, 300)
+    top.set_ylim(-210, 320)
+    top.set_title(
+        "top view, z towards the reader: tower i at theta_i, radial u_i,\n"
+        f"tangential t_i; rail through P_i = R u_i (R = {g.tower_radius:g}, r = {g.effector_radius:g})",
+        fontsize=10,
+    )
+    k = 3  # label one rod with its length
+    m = 0.5 * (A[k] + B[k])
+    side.text(m[0] + 8, m[2], f"L = {g.rod_length:g}", fontsize=8, color="C1")
+    side.plot(*C[[0, 2]], "r*", ms=12, label="nozzle C = O_p + Rot(alpha) t, t = (0, 0, -h)")
+    side.plot(*Op[[0, 2]], "ko", ms=5, label="effector centre O_p")
+    side.plot([Op[0], C[0]], [Op[2], C[2]], "r--", lw=1)
+    side.axhline(0, color="0.3", lw=1.2)
+    side.text(-150, 8, "bed z = 0", fontsize=8)
+    side.set_title(
+        f"side view (x-z), nozzle at {LINEAR_TARGET} mm, h = {-g.tcp[2]:g}:\n"
+        "q_i = height above the bed of carriage i's joint midpoint",
+        fontsize=10,
+    )
+    side.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), fontsize=8, ncol=2)
+    for ax, lab in ((top, ("x (mm)", "y (mm)")), (side, ("x (mm)", "z (mm)"))):
+        ax.set_aspect("equal")
+        ax.set_xlabel(lab[0])
+        ax.set_ylabel(lab[1])
+        ax.grid(True, alpha=0.3)
+    out = Path(__file__).parent / "img" / "linear_delta_conventions.png"
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
+
+
+def main() -> None:
+    delta_figure()
+    linear_delta_figure()
 
 
 if __name__ == "__main__":
