@@ -15,9 +15,15 @@ from pkmcal.io.measurements import (
     write_measurements,
 )
 from pkmcal.io.robot_file import load_robot, robot_to_dict, robot_to_toml
+from pkmcal.robots.rotary_delta import delta_geometry
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 GOOD_ROBOT = robot_to_toml(DeltaGeometry())
+
+
+def load_delta(path: Path) -> DeltaGeometry:
+    """The rotary Delta's geometry (with the tool, targets, name and limits) of a robot file."""
+    return delta_geometry(load_robot(path))
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:
@@ -28,8 +34,8 @@ def write(tmp_path: Path, name: str, text: str) -> Path:
 
 def test_robot_file_round_trip(tmp_path: Path) -> None:
     g = DeltaGeometry(base_radius=180.0, tcp=(1.0, 2.0, -250.0))
-    assert load_robot(write(tmp_path, "r.toml", robot_to_toml(g))) == g
-    assert load_robot(write(tmp_path, "d.toml", GOOD_ROBOT)) == DeltaGeometry()
+    assert load_delta(write(tmp_path, "r.toml", robot_to_toml(g))) == g
+    assert load_delta(write(tmp_path, "d.toml", GOOD_ROBOT)) == DeltaGeometry()
 
 
 @pytest.mark.parametrize(
@@ -164,7 +170,7 @@ LIMITED = GOOD_ROBOT.replace('kind = "delta"\n', 'kind = "delta"\nname = "picker
 
 
 def test_robot_name_serial_and_joint_limits(tmp_path: Path) -> None:
-    g = load_robot(write(tmp_path, "r.toml", LIMITED))
+    g = load_delta(write(tmp_path, "r.toml", LIMITED))
     assert (g.name, g.serial) == ("picker 3", "D-0042")
     assert g.joint_limits == (
         (np.radians(-60.0), np.radians(80.0)),
@@ -175,13 +181,13 @@ def test_robot_name_serial_and_joint_limits(tmp_path: Path) -> None:
     assert d["name"] == "picker 3" and d["serial"] == "D-0042"
     assert d["limits"] == {"q_min_deg": [-60.0, -60.0, -60.0], "q_max_deg": [80.0, 85.5, 90.0]}
     # written back and read again: the same robot; without the keys, none of them is written
-    assert load_robot(write(tmp_path, "again.toml", robot_to_toml(g))) == g
+    assert load_delta(write(tmp_path, "again.toml", robot_to_toml(g))) == g
     plain = robot_to_dict(DeltaGeometry())
     assert "name" not in plain and "serial" not in plain and "limits" not in plain
     assert DeltaGeometry().joint_limits is None and DeltaGeometry().name == ""
     # names with quotes, backslashes and non-ASCII survive the round trip
     odd = DeltaGeometry(name='Zelle "Süd" \\ 2', serial="\t7", targets=(("T 1", (1.0, 2.0, 3.0)),))
-    assert load_robot(write(tmp_path, "odd.toml", robot_to_toml(odd))) == odd
+    assert load_delta(write(tmp_path, "odd.toml", robot_to_toml(odd))) == odd
 
 
 @pytest.mark.parametrize(

@@ -37,6 +37,7 @@ from pkmcal.io.measurements import (
     read_targets,
 )
 from pkmcal.io.robot_file import load_robot, robot_to_dict, robot_to_toml
+from pkmcal.robots.rotary_delta import delta_geometry
 from pkmcal.robots.rotary_delta.classical import CLASSICAL_LAYOUT, DeltaGeometry
 from pkmcal.robots.rotary_delta.complete import COMPLETE_LAYOUT
 
@@ -470,7 +471,7 @@ def test_robot_toml(workdir: Path, case: tuple[bytes, bool]) -> None:
     path = workdir / "robot.toml"
     path.write_bytes(raw)
     try:
-        g = load_robot(path)
+        g = delta_geometry(load_robot(path))
     except PkmcalError as exc:
         assert "robot.toml" in str(exc), str(exc)
         assert not lossless, str(exc)
@@ -483,7 +484,7 @@ def test_robot_toml(workdir: Path, case: tuple[bytes, bool]) -> None:
         assert all(-math.pi <= lo < hi <= math.pi for lo, hi in g.joint_limits)
     again = workdir / "again.toml"
     again.write_text(robot_to_toml(g))
-    assert load_robot(again) == g
+    assert delta_geometry(load_robot(again)) == g
     if lossless:
         assert g == ROBOT
 

@@ -1,13 +1,16 @@
 """Measurement and target files (CSV with a header).
 
-Measurements: ``q1,q2,q3,x,y,z`` and optionally ``rx,ry,rz``. Joints in degrees; TCP position in mm, base
-frame; plate orientation as a rotation vector (axis times angle) in degrees, base frame. Or, with targets
-on the plate, ``pose,target,q1,q2,q3,x,y,z``: one row per pose and target, the target's measured position.
-Extra columns are ignored; a missing column, an empty, NaN, non-numeric or implausible cell (a coordinate
-beyond :data:`MAX_ABS_MM`, an angle beyond :data:`MAX_ABS_DEG`) is an error naming the file, row and
-column. Files are comma-separated, UTF-8 (a byte order mark is accepted), with any line ending; a file
-separated by semicolons or tabs is refused with a hint.
-Targets: ``x,y,z`` (mm, base frame). Joints out: ``q1,q2,q3`` (degrees).
+Measurements: ``q1,q2,q3,x,y,z`` and optionally ``rx,ry,rz``. Joints in the display unit of the robot
+kind's joints (:class:`~pkmcal.params.ParameterLayout` ``joints``: degrees for revolute joints, the rotary
+Delta's, mm for prismatic ones, the linear Delta's; ``q1 .. qn`` for ``n`` joints; without a layout, three
+angles in degrees); TCP position in mm, base frame; plate orientation as a rotation vector (axis times angle)
+in degrees, base frame. Or, with targets on the plate, ``pose,target,q1,q2,q3,x,y,z``: one row per pose and
+target, the target's measured position. Extra columns are ignored; a missing column, an empty, NaN,
+non-numeric or implausible cell (a coordinate or a prismatic joint beyond :data:`MAX_ABS_MM`, an angle
+beyond :data:`MAX_ABS_DEG`) is an error naming the file, row and column. Files are comma-separated, UTF-8
+(a byte order mark is accepted), with any line ending; a file separated by semicolons or tabs is refused
+with a hint.
+Targets: ``x,y,z`` (mm, base frame). Joints out: ``q1,q2,q3`` (the joints' display unit).
 
 Rows are numbered as a spreadsheet shows them: the header is row 1, the first data row is row 2.
 """
@@ -29,9 +32,12 @@ import numpy as np
 
 from pkmcal.errors import PkmcalError
 from pkmcal.io.files import write_with
-from pkmcal.params import FloatArray
+from pkmcal.params import FloatArray, ParameterLayout
 
+#: The joint columns without a joint layout: three angles (deg), the rotary Delta's.
 JOINT_COLUMNS = ("q1", "q2", "q3")
+#: The joints of a file read or written without a layout: three revolute joints (rad inside, deg in files).
+DEFAULT_JOINTS = ParameterLayout(names=JOINT_COLUMNS, units=("rad", "rad", "rad"))
 POSITION_COLUMNS = ("x", "y", "z")
 ORIENTATION_COLUMNS = ("rx", "ry", "rz")
 
@@ -42,9 +48,38 @@ MAX_ABS_DEG = 360.0
 _ANGLE_COLUMNS = frozenset(JOINT_COLUMNS + ORIENTATION_COLUMNS)
 
 
-def _bound(name: str) -> tuple[float, str]:
-    """Largest magnitude accepted in column ``name`` and its unit."""
-    return (MAX_ABS_DEG, "deg") if name in _ANGLE_COLUMNS else (MAX_ABS_MM, "mm")
+def _bound(name: str, unit: str | None = None) -> tuple[float, str]:
+    """Largest magnitude accepted in column ``name`` and its unit (``unit`` when given, else the column's
+    default: degrees for ``q1,q2,q3`` and ``rx,ry,rz``, mm otherwise)."""
+    if unit is None:
+        unit = "deg" if name in _ANGLE_COLUMNS else "mm"
+    return (MAX_ABS_DEG, "deg") if unit == "deg" else (MAX_ABS_MM, unit)
+
+
+@dataclass(frozen=True)
+class _Joints:
+    """The joint columns of a file: names and display units (``"deg"`` or ``"mm"``)."""
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+
+    @property
+    def angles(self) -> np.ndarray:
+        """Mask of the revolute joints (degrees in the file), shape (n,)."""
+        return np.array([u == "deg" for u in self.units])
+
+
+def _joints(joints: ParameterLayout | None) -> _Joints:
+    lay = DEFAULT_JOINTS if joints is None else joints
+    bad = [u for u in lay.display_units if u not in ("deg", "mm")]
+    if bad:
+        raise PkmcalError(f"joints must be in rad or mm to be read or written, got units {', '.join(bad)}")
+    return _Joints(lay.names, lay.display_units)
+
+
+def joint_columns(joints: ParameterLayout | None = None) -> tuple[str, ...]:
+    """The joint columns of a file for the joints ``joints`` (``q1,q2,q3`` without a layout)."""
+    return _joints(joints).names
 
 
 def _separator_hint(path: Path, header: list[str]) -> None:
@@ -64,8 +99,8 @@ class Measurements:
 
     Attributes
     ----------
-    q : ndarray, shape (N, 3)
-        Joint values (rad).
+    q : ndarray, shape (N, n)
+        Joint values in the joints' internal units (rad for revolute joints, mm for prismatic ones).
     position : ndarray, shape (N, 3)
         Measured TCP (mm), base frame.
     rotvec : ndarray, shape (N, 3) or None
@@ -218,11 +253,13 @@ def _columns(
     names: Sequence[str],
     first_row: int = 2,
     rows: Sequence[int] | None = None,
+    units: Sequence[str] | None = None,
 ) -> FloatArray:
     """Columns ``names`` of ``data`` as floats.
 
     ``rows`` are the file rows of ``data`` (header = 1); without it they follow from ``first_row``, the
-    file row of ``data[0]``.
+    file row of ``data[0]``. ``units`` (``"deg"`` or ``"mm"`` per name) set the plausibility bounds;
+    without them, see :func:`_bound`.
     """
     missing = [n for n in names if n not in header]
     if missing:
@@ -234,7 +271,8 @@ def _columns(
         )
     idx = [header.index(n) for n in names]
     width = max(idx) + 1
-    bounds = np.array([_bound(n)[0] for n in names])
+    col_units: list[str | None] = [None] * len(names) if units is None else list(units)
+    bounds = np.array([_bound(n, u)[0] for n, u in zip(names, col_units, strict=True)])
     try:
         # Fast path: NumPy converts the strings in C; any problem falls back to the cell-by-cell scan.
         if any(len(row) < width for row in data):
@@ -246,7 +284,7 @@ def _columns(
         pass
     out = np.empty((len(data), len(names)))
     for r, row in enumerate(data):
-        for c, (name, i) in enumerate(zip(names, idx, strict=True)):
+        for c, (name, i, col_unit) in enumerate(zip(names, idx, col_units, strict=True)):
             cell = row[i].strip() if i < len(row) else ""
             where = f"{path}, row {r + first_row if rows is None else rows[r]}, column {name}"
             try:
@@ -262,7 +300,7 @@ def _columns(
                 ) from None
             if not math.isfinite(value):
                 raise PkmcalError(f"{where}: {cell!r} is not a finite number")
-            bound, unit = _bound(name)
+            bound, unit = _bound(name, col_unit)
             if abs(value) > bound:
                 raise PkmcalError(
                     f"{where}: {cell!r} is not a plausible value (|{name}| must be at most {bound:g} {unit})"
@@ -366,26 +404,37 @@ def _scan_chunk(p: Path, header: list[str], numbered: list[tuple[int, str]]) -> 
     return out
 
 
-def read_measurements(path: str | Path) -> Measurements:
+def read_measurements(path: str | Path, joints: ParameterLayout | None = None) -> Measurements:
     """Read a measurement CSV file (see the module docstring); degrees are converted to radians.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    joints : ParameterLayout, optional
+        The robot's joints (:attr:`pkmcal.robots.base.RobotModel.joints`): the columns ``q1 .. qn`` and
+        their units, degrees in the file for ``"rad"`` joints, mm for ``"mm"`` ones. Default: three
+        angles (the rotary Delta).
 
     Raises
     ------
     PkmcalError
         Naming the file, row and column, for a missing or duplicated column, an empty, NaN or non-numeric
-        cell, an incomplete orientation (some of ``rx, ry, rz`` only), or a file without data rows.
+        cell, an incomplete orientation (some of ``rx, ry, rz`` only), angle joints that look like radians,
+        or a file without data rows.
     """
     p = Path(path)
+    j = _joints(joints)
     t = _read_table(p)
     header, data = t.header, t.data
     if not data:
         raise PkmcalError(f"{p} has a header but no data rows")
     if "pose" in header or "target" in header:
-        return _read_target_measurements(p, t)
-    _columns(p, header, [], JOINT_COLUMNS + POSITION_COLUMNS)  # all missing columns named at once
-    q_deg = _columns(p, header, data, JOINT_COLUMNS, rows=t.rows)
-    _check_degrees(p, q_deg)
-    q = np.radians(q_deg)
+        return _read_target_measurements(p, t, j)
+    _columns(p, header, [], j.names + POSITION_COLUMNS)  # all missing columns named at once
+    q_shown = _columns(p, header, data, j.names, rows=t.rows, units=j.units)
+    _check_degrees(p, q_shown, j)
+    q = _internal(q_shown, j)
     pos = _columns(p, header, data, POSITION_COLUMNS, rows=t.rows)
     present = [c for c in ORIENTATION_COLUMNS if c in header]
     rot = None
@@ -404,16 +453,25 @@ def read_measurements(path: str | Path) -> Measurements:
 RADIANS_LIKE_DEG = 1.6
 
 
-def _check_degrees(path: Path, q_deg: FloatArray) -> None:
-    """Refuse joints that look like radians: all within +-1.6 'degrees' over three or more poses."""
-    if q_deg.shape[0] >= 3 and 0 < np.max(np.abs(q_deg)) <= RADIANS_LIKE_DEG:
+def _check_degrees(path: Path, q_shown: FloatArray, joints: _Joints) -> None:
+    """Refuse angle joints that look like radians: all within +-1.6 'degrees' over three or more poses.
+
+    Only the revolute joints (degrees in the file) are checked: a prismatic joint in mm may be small.
+    """
+    mask = joints.angles
+    if not np.any(mask) or q_shown.shape[0] < 3:
+        return
+    q_deg = q_shown[:, mask]
+    largest = float(np.max(np.abs(q_deg)))
+    if 0 < largest <= RADIANS_LIKE_DEG:
+        names = ",".join(n for n, a in zip(joints.names, mask, strict=True) if a)
         raise PkmcalError(
-            f"{path}: joint columns q1,q2,q3 look like radians (largest |q| = {np.max(np.abs(q_deg)):.4g} "
+            f"{path}: joint columns {names} look like radians (largest |q| = {largest:.4g} "
             f"over {q_deg.shape[0]} poses); they must be in degrees"
         )
 
 
-def _read_target_measurements(p: Path, t: _Table) -> Measurements:
+def _read_target_measurements(p: Path, t: _Table, j: _Joints) -> Measurements:
     """``pose,target,q1,q2,q3,x,y,z`` rows: group by pose, check the joints agree within a pose."""
     header, data, rows = t.header, t.data, t.rows
     for col in ("pose", "target"):
@@ -425,9 +483,9 @@ def _read_target_measurements(p: Path, t: _Table) -> Measurements:
             f"{p}: columns {','.join(present)} are not read with pose,target rows: with targets on the plate "
             "the orientation follows from the target positions"
         )
-    _columns(p, header, [], ("pose", "target", *JOINT_COLUMNS, *POSITION_COLUMNS))
-    qd = _columns(p, header, data, JOINT_COLUMNS, rows=rows)
-    _check_degrees(p, qd)
+    _columns(p, header, [], ("pose", "target", *j.names, *POSITION_COLUMNS))
+    qd = _columns(p, header, data, j.names, rows=rows, units=j.units)
+    _check_degrees(p, qd, j)
     pos = _columns(p, header, data, POSITION_COLUMNS, rows=rows)
     ip, it = header.index("pose"), header.index("target")
     labels: list[str] = []
@@ -452,12 +510,13 @@ def _read_target_measurements(p: Path, t: _Table) -> Measurements:
         pose_of_row[r] = k
         r0 = first_row[pose]
         if np.max(np.abs(qd[r] - qd[r0])) > 1e-6:
+            unit = j.units[0] if len(set(j.units)) == 1 else "/".join(j.units)
             raise PkmcalError(
                 f"{p}, row {rows[r]}: joints of pose {pose!r} differ from its row {rows[r0]} "
-                f"({qd[r].tolist()} vs {qd[r0].tolist()} deg)"
+                f"({qd[r].tolist()} vs {qd[r0].tolist()} {unit})"
             )
         names.append(target)
-    q = np.radians(np.array([qd[first_row[lab]] for lab in labels]))
+    q = _internal(np.array([qd[first_row[lab]] for lab in labels]).reshape(len(labels), len(j.names)), j)
     return Measurements(
         q=q,
         position=None,
@@ -501,11 +560,23 @@ def _fmt(v: float) -> str:
     return repr(float(v))
 
 
-def write_measurements(path: str | Path, m: Measurements) -> None:
-    """Write measurements to CSV (degrees, mm), atomically."""
+def _check_joint_shape(q: FloatArray, j: _Joints, what: str) -> None:
+    if q.ndim != 2 or q.shape[1] != len(j.names):
+        raise PkmcalError(
+            f"{what} must have shape (N, {len(j.names)}) for the joints {','.join(j.names)}, got {q.shape}"
+        )
 
+
+def write_measurements(path: str | Path, m: Measurements, joints: ParameterLayout | None = None) -> None:
+    """Write measurements to CSV (joints in their display unit, mm, orientation in degrees), atomically.
+
+    ``joints``: the robot's joints (columns and units), as for :func:`read_measurements`; default three
+    angles written in degrees.
+    """
+    j = _joints(joints)
+    _check_joint_shape(np.asarray(m.q), j, "measurement joints")
     if m.has_targets:
-        _write_target_measurements(Path(path), m)
+        _write_target_measurements(Path(path), m, j)
         return
     if m.position is None:
         raise PkmcalError("measurements have neither TCP positions nor targets")
@@ -513,11 +584,11 @@ def write_measurements(path: str | Path, m: Measurements) -> None:
 
     def writer(fh: IO[Any]) -> None:
         w = csv.writer(fh, lineterminator="\n")
-        cols = list(JOINT_COLUMNS + POSITION_COLUMNS)
+        cols = list(j.names + POSITION_COLUMNS)
         if m.rotvec is not None:
             cols += list(ORIENTATION_COLUMNS)
         w.writerow(cols)
-        qd = np.degrees(m.q)
+        qd = _shown(m.q, j)
         rd = None if m.rotvec is None else np.degrees(m.rotvec)
         for k in range(m.n_poses):
             row = [*map(_fmt, qd[k]), *map(_fmt, position[k])]
@@ -528,32 +599,66 @@ def write_measurements(path: str | Path, m: Measurements) -> None:
     write_with(Path(path), writer)
 
 
-def _write_target_measurements(path: Path, m: Measurements) -> None:
-    assert m.target_pose is not None and m.target_position is not None
+def _internal(q_shown: FloatArray, j: _Joints) -> FloatArray:
+    """Joints of a file (their display units) in internal units: radians for angles (as ``np.radians``),
+    mm as they are."""
+    out = np.array(q_shown, dtype=float)
+    mask = j.angles
+    out[:, mask] = np.radians(out[:, mask])
+    return out
+
+
+def _shown(q: FloatArray, j: _Joints) -> FloatArray:
+    """Joints (internal units) in their display units: degrees for angles (as ``np.degrees``), mm as
+    they are."""
+    out = np.array(q, dtype=float)
+    mask = j.angles
+    out[:, mask] = np.degrees(out[:, mask])
+    return out
+
+
+def _write_target_measurements(path: Path, m: Measurements, j: _Joints) -> None:
+    if m.target_pose is None or m.target_position is None:
+        raise PkmcalError("target measurements need target_pose and target_position")
     tp, pos = m.target_pose, m.target_position
 
     def writer(fh: IO[Any]) -> None:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow(("pose", "target", *JOINT_COLUMNS, *POSITION_COLUMNS))
-        qd = np.degrees(m.q)
+        w.writerow(("pose", "target", *j.names, *POSITION_COLUMNS))
+        qd = _shown(m.q, j)
         for k in range(tp.size):
             w.writerow([m.labels[tp[k]], m.target_names[k], *map(_fmt, qd[tp[k]]), *map(_fmt, pos[k])])
 
     write_with(path, writer)
 
 
-def format_joint_rows(q: FloatArray) -> str:
-    """Joint rows (rad, shape (n, 3)) as CSV text in degrees, shortest round-trip form, one line each."""
-    values = np.degrees(q)
-    return ("%r,%r,%r\n" * values.shape[0]) % tuple(values.ravel().tolist())
+def format_joint_rows(q: FloatArray, joints: ParameterLayout | None = None) -> str:
+    """Joint rows as CSV text in the joints' display units, shortest round-trip form, one line each.
+
+    Parameters
+    ----------
+    q : ndarray, shape (N, n)
+        Joints in internal units (rad, mm).
+    joints : ParameterLayout, optional
+        Their layout; default three angles (radians in, degrees out).
+    """
+    j = _joints(joints)
+    qa = np.asarray(q, dtype=float)
+    _check_joint_shape(qa, j, "joints")
+    values = _shown(qa, j)
+    line = ",".join(["%r"] * len(j.names)) + "\n"
+    return (line * values.shape[0]) % tuple(values.ravel().tolist())
 
 
-def write_joints(path: str | Path, q: FloatArray) -> None:
-    """Write joints ``q`` (rad, shape (N, 3)) as CSV ``q1,q2,q3`` in degrees, atomically."""
+def write_joints(path: str | Path, q: FloatArray, joints: ParameterLayout | None = None) -> None:
+    """Write joints ``q`` (internal units, shape (N, n)) as CSV ``q1,...,qn`` in their display units
+    (degrees for angles, mm for prismatic joints), atomically."""
+    text = format_joint_rows(q, joints)
+    names = _joints(joints).names
 
     def writer(fh: IO[Any]) -> None:
-        fh.write(",".join(JOINT_COLUMNS) + "\n")
-        fh.write(format_joint_rows(q))
+        fh.write(",".join(names) + "\n")
+        fh.write(text)
 
     write_with(Path(path), writer)
 

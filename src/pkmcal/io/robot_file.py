@@ -1,10 +1,10 @@
-"""Robot files (TOML): the nominal geometry of a robot and its tool.
+"""Robot files (TOML): the kind, its nominal geometry, the tool, plate targets and joint limits.
 
 ```
-kind = "delta"
+kind = "delta"       # a registered kind (pkmcal.robots.kinds()): "delta", "linear_delta", ...
 name = "picker 3"    # optional: the robot's name and serial number, for reports
 serial = "D-0042"
-[geometry]           # mm
+[geometry]           # mm: the kind's own keys, and the tool
 base_radius = 200.0
 arm_length = 500.0
 rod_length = 1105.93
@@ -13,32 +13,32 @@ rod_spacing = 100.0
 tcp = [0.0, 0.0, -100.0]   # tool point in the plate frame
 [targets]            # optional: measurement targets on the plate, plate frame, mm
 T1 = [60.0, 0.0, -20.0]
-[limits]             # optional: joint range (deg), one number for all three joints or a list of 3
-q_min_deg = -60.0
+[limits]             # optional: joint range in the kind's joint unit (q_min_deg for the rotary Delta,
+q_min_deg = -60.0    # q_min_mm for the linear Delta), one number for every joint or a list, one per joint
 q_max_deg = [80.0, 80.0, 80.0]
 ```
 
-A file may start with a UTF-8 byte order mark. Every length of ``[geometry]`` is in millimetres: a file
-whose lengths are all below :data:`METRES_LIKE_MM` looks like metres and is refused, and so is a robot that
-cannot be assembled at the reference pose ``q = 0`` (arms horizontal).
+The generic keys (``kind``, ``name``, ``serial``, ``geometry.tcp``, ``[targets]``, ``[limits]``) are read
+here; the rest of ``[geometry]`` goes to the kind (:attr:`pkmcal.robots.base.Kind.read_geometry`), which
+then checks the whole robot (:attr:`~pkmcal.robots.base.Kind.check_robot`: the rotary Delta must be
+assemblable at ``q = 0``, the linear Delta must reach the bed centre). A file may start with a UTF-8 byte
+order mark. Every length of ``[geometry]`` is in millimetres: a file whose lengths are all below
+:data:`METRES_LIKE_MM` looks like metres and is refused.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pkmcal.errors import PkmcalError
-from pkmcal.robots.rotary_delta.classical import (
-    LENGTH_FIELDS,
-    DeltaGeometry,
-)
-from pkmcal.robots.rotary_delta.workspace import check_assembly
+import numpy as np
 
-#: Robot kinds this version reads.
-KINDS = ("delta",)
+from pkmcal.errors import PkmcalError
+from pkmcal.params import ParameterLayout
+from pkmcal.robots import Kind, Robot, as_robot, get_kind, kinds
 
 #: Top-level keys of a robot file.
 TOP_KEYS = ("kind", "name", "serial", "geometry", "targets", "limits")
@@ -47,9 +47,11 @@ TOP_KEYS = ("kind", "name", "serial", "geometry", "targets", "limits")
 METRES_LIKE_MM = 5.0
 #: Largest magnitude accepted for a length or a coordinate of a robot file (mm): 1 km.
 MAX_ABS_MM = 1e6
+#: Largest magnitude accepted for an angular joint limit (deg).
+MAX_ABS_LIMIT_DEG = 180.0
 
 
-def load_robot(path: str | Path) -> DeltaGeometry:
+def load_robot(path: str | Path) -> Robot:
     """Read a robot file.
 
     Parameters
@@ -59,14 +61,17 @@ def load_robot(path: str | Path) -> DeltaGeometry:
 
     Returns
     -------
-    DeltaGeometry
+    Robot
+        The kind's nominal geometry, the tool, the plate targets, name, serial and joint limits (internal
+        units: rad for revolute joints, mm for prismatic ones).
 
     Raises
     ------
     PkmcalError
         Naming the file and the key, for a missing file, a file that is not UTF-8 text, bad TOML, an
         unknown kind, a missing, unknown or non-numeric key, a non-positive length, lengths that look
-        like metres, a robot that cannot be assembled at ``q = 0``, or bad ``[limits]``.
+        like metres, a robot the kind refuses (the rotary Delta: not assemblable at ``q = 0``), or bad
+        ``[limits]``.
     """
     p = Path(path)
     try:
@@ -87,75 +92,76 @@ def load_robot(path: str | Path) -> DeltaGeometry:
     return robot_from_dict(data, source=str(p))
 
 
-def robot_from_dict(data: dict[str, Any], source: str = "robot") -> DeltaGeometry:
-    """Build the geometry from the parsed robot file ``data`` (see :func:`load_robot`).
+def joint_layout(kind: Kind) -> ParameterLayout:
+    """The joints ``q1 .. qn`` of ``kind`` (names, internal units): those of its default model."""
+    return next(iter(kind.models.values())).joints
 
-    The robot must look like millimetres and be assemblable at ``q = 0`` (see :func:`check_assembly`).
+
+def robot_from_dict(data: Mapping[str, Any], source: str = "robot") -> Robot:
+    """Build the robot from the parsed robot file ``data`` (see :func:`load_robot`).
+
+    The kind named by ``data["kind"]`` reads its own ``[geometry]`` keys and checks the robot; the
+    lengths must look like millimetres.
     """
-    if not isinstance(data, dict):
+    if not isinstance(data, Mapping):
         raise PkmcalError(f"{source}: a robot must be a table of keys, got {type(data).__name__}")
-    kind = data.get("kind")
-    if kind is None:
-        raise PkmcalError(f"{source}: missing key 'kind' (expected one of {', '.join(KINDS)})")
-    if kind not in KINDS:
-        raise PkmcalError(f"{source}: kind = {kind!r} is not supported (expected one of {', '.join(KINDS)})")
+    name = data.get("kind")
+    if name is None:
+        raise PkmcalError(f"{source}: missing key 'kind' (expected one of {', '.join(kinds())})")
+    kind = get_kind(name, source)
     geo = data.get("geometry")
     if not isinstance(geo, dict):
         raise PkmcalError(f"{source}: missing table [geometry]")
-    known = {*LENGTH_FIELDS, "tcp"}
-    unknown = sorted(set(geo) - known)
-    if unknown:
-        raise PkmcalError(
-            f"{source}: unknown key(s) in [geometry]: {', '.join(unknown)} "
-            f"(expected {', '.join(sorted(known))})"
-        )
-    missing = sorted(known - set(geo))
-    if missing:
-        raise PkmcalError(f"{source}: missing key(s) in [geometry]: {', '.join(missing)}")
-    values: dict[str, Any] = {}
-    for name in (*LENGTH_FIELDS, "tcp"):
-        v = geo[name]
-        if name == "tcp":
-            if not (isinstance(v, list) and len(v) == 3 and all(_is_number(c) for c in v)):
-                raise PkmcalError(f"{source}: geometry.tcp must be a list of 3 numbers (mm), got {v!r}")
-            values[name] = tuple(_plausible(c, "geometry.tcp", source) for c in v)
-        else:
-            if not _is_number(v):
-                raise PkmcalError(f"{source}: geometry.{name} must be a number (mm), got {v!r}")
-            values[name] = _plausible(v, f"geometry.{name}", source)
-            if values[name] <= 0:
-                raise PkmcalError(f"{source}: geometry.{name} must be a positive length in mm, got {v!r}")
-    _check_millimetres(values, source)
+    table = {k: v for k, v in geo.items() if k != "tcp"}
+    try:
+        geometry = kind.read_geometry(table, source)
+    except PkmcalError as exc:
+        hint = _metres_hint(table)
+        if hint:
+            raise PkmcalError(f"{_sourced(exc, source)} ({hint})") from exc
+        raise _sourced(exc, source) from exc
+    if "tcp" not in geo:
+        raise PkmcalError(f"{source}: missing key(s) in [geometry]: tcp")
+    tcp = _point(geo["tcp"], "geometry.tcp", source)
+    _check_millimetres(kind.write_geometry(geometry), source)
     targets = data.get("targets", {})
     if not isinstance(targets, dict):
         raise PkmcalError(f"{source}: [targets] must be a table of name = [x, y, z] (mm, plate frame)")
-    tlist = []
-    for name, v in targets.items():
-        if not (isinstance(v, list) and len(v) == 3 and all(_is_number(c) for c in v)):
-            raise PkmcalError(
-                f"{source}: targets.{name} must be a list of 3 numbers (mm, plate frame), got {v!r}"
-            )
-        tlist.append((str(name), tuple(_plausible(c, f"targets.{name}", source) for c in v)))
+    tlist = tuple(
+        (str(key), _point(v, f"targets.{key}", source, "mm, plate frame")) for key, v in targets.items()
+    )
     unknown_top = sorted(set(data) - set(TOP_KEYS))
     if unknown_top:
         raise PkmcalError(
             f"{source}: unknown key(s) {', '.join(unknown_top)} "
             "(expected kind, name, serial, [geometry], [targets], [limits])"
         )
+    text: dict[str, str] = {}
     for key in ("name", "serial"):
         if key in data:
             if not isinstance(data[key], str):
                 raise PkmcalError(f"{source}: {key} must be a string (in quotes), got {data[key]!r}")
-            values[key] = data[key]
-    if "limits" in data:
-        values["joint_limits"] = _limits(data["limits"], source)
-    values["targets"] = tuple(tlist)
+            text[key] = data[key]
+    limits = _limits(data["limits"], kind, source) if "limits" in data else None
     try:
-        geometry = DeltaGeometry(**values)
+        robot = Robot(
+            kind=kind.name,
+            geometry=geometry,
+            tool=tcp,
+            targets=tlist,
+            name=text.get("name", ""),
+            serial=text.get("serial", ""),
+            joint_limits=limits,
+        )
+        kind.check_robot(robot, source)
     except PkmcalError as exc:
-        raise PkmcalError(f"{source}: {exc}") from exc
-    check_assembly(geometry, source)
-    return geometry
+        raise _sourced(exc, source) from exc
+    return robot
+
+
+def _sourced(exc: PkmcalError, source: str) -> PkmcalError:
+    """``exc`` if its message names ``source`` already, else the same message prefixed with it."""
+    return exc if str(exc).startswith(source) else PkmcalError(f"{source}: {exc}")
 
 
 def _is_number(v: object) -> bool:
@@ -173,77 +179,144 @@ def _plausible(v: float, key: str, source: str) -> float:
     return x
 
 
-def _check_millimetres(values: dict[str, Any], source: str) -> None:
+def _point(v: object, key: str, source: str, what: str = "mm") -> tuple[float, float, float]:
+    """A list of 3 plausible numbers (mm) as a tuple of floats, or an error naming ``key``."""
+    if not (isinstance(v, list) and len(v) == 3 and all(_is_number(c) for c in v)):
+        raise PkmcalError(f"{source}: {key} must be a list of 3 numbers ({what}), got {v!r}")
+    x, y, z = (_plausible(c, key, source) for c in v)
+    return (x, y, z)
+
+
+def _metres_text(lengths: Mapping[str, float]) -> str:
+    longest = max(lengths, key=lambda k: lengths[k])
+    return (
+        f"every length in [geometry] is below {METRES_LIKE_MM:g} mm (the longest is {longest} = "
+        f"{lengths[longest]:g}); robot files are in millimetres: these look like metres, multiply them "
+        "(and tcp) by 1000"
+    )
+
+
+def _looks_like_metres(lengths: Mapping[str, float]) -> bool:
+    return bool(lengths) and all(0 < v < METRES_LIKE_MM for v in lengths.values())
+
+
+def _check_millimetres(table: Mapping[str, Any], source: str) -> None:
     """Refuse a [geometry] whose lengths are all below METRES_LIKE_MM (metres written as mm)."""
-    lengths = {k: values[k] for k in LENGTH_FIELDS if _is_number(values.get(k))}
-    if len(lengths) == len(LENGTH_FIELDS) and all(0 < v < METRES_LIKE_MM for v in lengths.values()):
-        longest = max(lengths, key=lambda k: lengths[k])
+    lengths = {k: float(v) for k, v in table.items() if _is_number(v)}
+    if _looks_like_metres(lengths):
+        raise PkmcalError(f"{source}: {_metres_text(lengths)}")
+
+
+def _metres_hint(table: Mapping[str, Any]) -> str:
+    """For a [geometry] the kind refused: why, when every value is a number below METRES_LIKE_MM."""
+    if not table or not all(_is_number(v) for v in table.values()):
+        return ""
+    lengths = {k: float(v) for k, v in table.items()}
+    return _metres_text(lengths) if _looks_like_metres(lengths) else ""
+
+
+def _limit_unit(kind: Kind) -> str:
+    """The unit of ``kind``'s joint limits in a robot file: ``"deg"`` or ``"mm"``."""
+    joints = joint_layout(kind)
+    units = set(joints.display_units)
+    if len(units) != 1 or units != {kind.joint_display}:
         raise PkmcalError(
-            f"{source}: every length in [geometry] is below {METRES_LIKE_MM:g} mm (the longest is "
-            f"{longest} = {lengths[longest]:g}); robot files are in millimetres: these look like metres, "
-            "multiply them (and tcp) by 1000"
+            f"the {kind.name} kind's joints ({', '.join(joints.units)}) do not share the unit "
+            f"{kind.joint_display!r} its robot files use for [limits]"
         )
+    return kind.joint_display
 
 
-def _limits(table: object, source: str) -> tuple[tuple[float, float], ...]:
-    """``[limits]`` (deg) as three ``(min, max)`` pairs in rad."""
+def _count(n: int) -> str:
+    return {1: "the joint", 2: "both joints", 3: "all three joints"}.get(n, f"all {n} joints")
+
+
+def _limits(table: object, kind: Kind, source: str) -> tuple[tuple[float, float], ...]:
+    """``[limits]`` (the kind's joint unit: deg or mm) as one ``(min, max)`` per joint, internal units."""
+    unit = _limit_unit(kind)
+    n = joint_layout(kind).size
+    keys = (f"q_min_{unit}", f"q_max_{unit}")
     if not isinstance(table, dict):
-        raise PkmcalError(f"{source}: [limits] must be a table with q_min_deg and q_max_deg (deg)")
-    unknown = sorted(set(table) - {"q_min_deg", "q_max_deg"})
+        raise PkmcalError(f"{source}: [limits] must be a table with {keys[0]} and {keys[1]} ({unit})")
+    unknown = sorted(set(table) - set(keys))
     if unknown:
+        others = [k for k in unknown if k.startswith(("q_min_", "q_max_"))]
+        hint = f"; the joints of a {kind.name} robot are in {unit}" if others else ""
         raise PkmcalError(
-            f"{source}: unknown key(s) in [limits]: {', '.join(unknown)} (expected q_min_deg, q_max_deg)"
+            f"{source}: unknown key(s) in [limits]: {', '.join(unknown)} (expected {', '.join(keys)}){hint}"
         )
     bounds = []
-    for key in ("q_min_deg", "q_max_deg"):
+    for key in keys:
         if key not in table:
-            raise PkmcalError(f"{source}: [limits] needs both q_min_deg and q_max_deg; missing: {key}")
+            raise PkmcalError(f"{source}: [limits] needs both {keys[0]} and {keys[1]}; missing: {key}")
         v = table[key]
         if _is_number(v):
-            v = [v, v, v]
-        if not (isinstance(v, list) and len(v) == 3 and all(_is_number(c) for c in v)):
+            v = [v] * n
+        if not (isinstance(v, list) and len(v) == n and all(_is_number(c) for c in v)):
             raise PkmcalError(
-                f"{source}: limits.{key} must be a number (deg) for all three joints or a list of 3 numbers, "
+                f"{source}: limits.{key} must be a number ({unit}) for {_count(n)} or a list of {n} numbers, "
                 f"got {v!r}"
             )
         for i, c in enumerate(v):
-            if not math.isfinite(c) or not -180.0 <= c <= 180.0:
+            if unit == "deg" and (not math.isfinite(c) or not -MAX_ABS_LIMIT_DEG <= c <= MAX_ABS_LIMIT_DEG):
                 raise PkmcalError(
-                    f"{source}: limits.{key} of joint {i + 1} must be a finite angle within -180 to 180 deg, "
-                    f"got {c!r}"
+                    f"{source}: limits.{key} of joint {i + 1} must be a finite angle within "
+                    f"-{MAX_ABS_LIMIT_DEG:g} to {MAX_ABS_LIMIT_DEG:g} deg, got {c!r}"
+                )
+            if not math.isfinite(c) or abs(c) > MAX_ABS_MM:
+                raise PkmcalError(
+                    f"{source}: limits.{key} of joint {i + 1} must be a finite number of {unit} within "
+                    f"-{MAX_ABS_MM:g} to {MAX_ABS_MM:g}, got {c!r}"
                 )
         bounds.append([float(c) for c in v])
     for i, (lo, hi) in enumerate(zip(*bounds, strict=True)):
         if not lo < hi:
             raise PkmcalError(
-                f"{source}: [limits] of joint {i + 1}: q_min_deg = {lo:g} must be below q_max_deg = {hi:g}"
+                f"{source}: [limits] of joint {i + 1}: {keys[0]} = {lo:g} must be below {keys[1]} = {hi:g}"
             )
-    return tuple((math.radians(lo), math.radians(hi)) for lo, hi in zip(*bounds, strict=True))
+    return tuple((_internal(lo, unit), _internal(hi, unit)) for lo, hi in zip(*bounds, strict=True))
 
 
-def _degrees(angle: float) -> float:
-    """``angle`` (rad) in degrees for a file, 12 significant digits (a limit typed in degrees reads back)."""
-    return float(f"{math.degrees(angle):.12g}")
+def _internal(value: float, unit: str) -> float:
+    """A joint limit of a robot file (deg or mm) in internal units (rad or mm)."""
+    return math.radians(value) if unit == "deg" else float(value)
 
 
-def robot_to_dict(geometry: DeltaGeometry) -> dict[str, Any]:
-    """The robot file content of ``geometry`` as a dict.
+def _display(value: float, unit: str) -> float:
+    """A joint limit (internal unit) in the file's unit: an angle in degrees rounded to 12 significant
+    digits (a limit typed in degrees reads back), a length as it is."""
+    return float(f"{math.degrees(value):.12g}") if unit == "deg" else float(value)
 
-    ``kind`` and ``geometry``; ``name``, ``serial``, ``targets`` and ``limits`` (deg) only when set.
+
+def robot_to_dict(robot: object) -> dict[str, Any]:
+    """The robot file content of ``robot`` as a dict.
+
+    Parameters
+    ----------
+    robot : Robot, or a kind's geometry that carries its tool (a ``DeltaGeometry``)
+
+    Returns
+    -------
+    dict
+        ``kind`` and ``geometry`` (the kind's keys, then ``tcp``); ``name``, ``serial``, ``targets`` and
+        ``limits`` (the kind's joint unit) only when set.
     """
-    g: dict[str, Any] = {k: float(getattr(geometry, k)) for k in LENGTH_FIELDS}
-    g["tcp"] = list(geometry.tcp)
-    out: dict[str, Any] = {"kind": "delta"}
+    r = as_robot(robot)
+    kind = get_kind(r.kind)
+    g: dict[str, Any] = dict(kind.write_geometry(r.geometry))
+    g["tcp"] = list(r.tool)
+    out: dict[str, Any] = {"kind": r.kind}
     for key in ("name", "serial"):
-        if getattr(geometry, key):
-            out[key] = getattr(geometry, key)
+        if getattr(r, key):
+            out[key] = getattr(r, key)
     out["geometry"] = g
-    if geometry.targets:
-        out["targets"] = {name: list(p) for name, p in geometry.targets}
-    if geometry.joint_limits is not None:
+    if r.targets:
+        out["targets"] = {name: list(p) for name, p in r.targets}
+    if r.joint_limits is not None:
+        unit = _limit_unit(kind)
         out["limits"] = {
-            "q_min_deg": [_degrees(lo) for lo, _ in geometry.joint_limits],
-            "q_max_deg": [_degrees(hi) for _, hi in geometry.joint_limits],
+            f"q_min_{unit}": [_display(lo, unit) for lo, _ in r.joint_limits],
+            f"q_max_{unit}": [_display(hi, unit) for _, hi in r.joint_limits],
         }
     return out
 
@@ -255,23 +328,37 @@ def _toml_string(text: str) -> str:
     return f'"{escaped}"'
 
 
-def robot_to_toml(geometry: DeltaGeometry) -> str:
-    """The robot file text of ``geometry``."""
-    d = robot_to_dict(geometry)
+def _toml_value(v: object) -> str:
+    """A number, a string, a boolean or a list of them as TOML."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float | np.floating | np.integer):
+        return repr(float(v)) if isinstance(v, float | np.floating) else repr(int(v))
+    if isinstance(v, str):
+        return _toml_string(v)
+    if isinstance(v, list | tuple):
+        return f"[{', '.join(_toml_value(c) for c in v)}]"
+    raise PkmcalError(f"cannot write {v!r} ({type(v).__name__}) to a robot file")
+
+
+def robot_to_toml(robot: object) -> str:
+    """The robot file text of ``robot`` (a :class:`Robot` or a kind's geometry that carries its tool)."""
+    d = robot_to_dict(robot)
     g = d["geometry"]
-    lines = ['kind = "delta"']
+    lines = [f"kind = {_toml_string(d['kind'])}"]
     lines += [f"{key} = {_toml_string(d[key])}" for key in ("name", "serial") if key in d]
     lines += ["", "[geometry]  # mm"]
-    lines += [f"{name} = {g[name]!r}" for name in LENGTH_FIELDS]
+    lines += [f"{name} = {_toml_value(v)}" for name, v in g.items() if name != "tcp"]
     lines.append(f"tcp = [{', '.join(repr(float(c)) for c in g['tcp'])}]  # tool point, plate frame")
-    if geometry.targets:
+    if "targets" in d:
         lines += ["", "[targets]  # plate frame, mm"]
-        lines += [f"{_key(name)} = [{', '.join(repr(float(c)) for c in p)}]" for name, p in geometry.targets]
-    if "limits" in d:
-        lines += ["", "[limits]  # joint range, deg"]
         lines += [
-            f"{key} = [{', '.join(repr(c) for c in d['limits'][key])}]" for key in ("q_min_deg", "q_max_deg")
+            f"{_key(name)} = [{', '.join(repr(float(c)) for c in p)}]" for name, p in d["targets"].items()
         ]
+    if "limits" in d:
+        unit = get_kind(d["kind"]).joint_display
+        lines += ["", f"[limits]  # joint range, {unit}"]
+        lines += [f"{key} = [{', '.join(repr(c) for c in values)}]" for key, values in d["limits"].items()]
     return "\n".join(lines) + "\n"
 
 
