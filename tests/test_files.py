@@ -15,6 +15,7 @@ from pkmcal.io.measurements import (
     write_measurements,
 )
 from pkmcal.io.robot_file import load_robot, robot_to_dict, robot_to_toml
+from pkmcal.params import ParameterLayout
 from pkmcal.robots.rotary_delta import delta_geometry
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
@@ -344,3 +345,169 @@ def test_kinematics_errors_number_poses_from_1_in_the_users_terms() -> None:
     assert str(exc.value).startswith("the target (x = [0.0, 0.0, -3000.0] mm) is out of reach")
     other = PkmcalError("not about a pose")
     assert relabel_pose(other, ["1"]) is other
+
+
+# --- issue 10: robot files and joint columns for every kind -------------------------------------------
+
+LINEAR = (
+    'kind = "linear_delta"\n\n[geometry]  # mm\ntower_radius = 180.0\neffector_radius = 40.0\n'
+    "rod_length = 300.0\nrod_spacing = 50.0\nprint_radius = 120.0\n"
+    "tcp = [0.0, 0.0, -30.0]  # tool point, plate frame\n"
+)
+
+
+def test_linear_delta_robot_file_round_trip(tmp_path: Path) -> None:
+    from pkmcal.robots import get_kind
+
+    robot = load_robot(write(tmp_path, "printer.toml", LINEAR))
+    assert robot == get_kind("linear_delta").default_robot()
+    assert robot_to_toml(robot) == LINEAR
+    limited = LINEAR + "\n[limits]\nq_min_mm = 5\nq_max_mm = [400, 410.5, 420]\n"
+    robot = load_robot(write(tmp_path, "limited.toml", 'name = "kossel"\n' + limited))
+    # Prismatic joints: limits in mm in the file and inside, as typed.
+    assert robot.joint_limits == ((5.0, 400.0), (5.0, 410.5), (5.0, 420.0))
+    assert robot.name == "kossel"
+    d = robot_to_dict(robot)
+    assert d["limits"] == {"q_min_mm": [5.0, 5.0, 5.0], "q_max_mm": [400.0, 410.5, 420.0]}
+    assert d["geometry"]["tcp"] == [0.0, 0.0, -30.0] and d["kind"] == "linear_delta"
+    assert load_robot(write(tmp_path, "again.toml", robot_to_toml(robot))) == robot
+
+
+def test_rotary_robot_to_dict_accepts_a_robot_or_a_geometry() -> None:
+    from pkmcal.robots import as_robot
+
+    g = DeltaGeometry(targets=(("T1", (60.0, 0.0, -20.0)),), joint_limits=((-1.0, 1.0),) * 3)
+    assert robot_to_dict(as_robot(g)) == robot_to_dict(g)
+    assert robot_to_toml(as_robot(g)) == robot_to_toml(g)
+    assert robot_to_dict(g)["limits"]["q_min_deg"] == [float(f"{np.degrees(-1.0):.12g}")] * 3
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (LINEAR.replace("tower_radius", "base_radius"), "unknown key(s) in [geometry]: base_radius"),
+        (LINEAR.replace("rod_spacing = 50.0\n", ""), "missing key(s) in [geometry]: rod_spacing"),
+        (LINEAR.replace("tcp = [0.0, 0.0, -30.0]", "tcp = [0.0, -30.0]"), "tcp must be a list of 3"),
+        (LINEAR.replace("rod_length = 300.0", "rod_length = 200.0"), "geometry.rod_length (200 mm) must"),
+        (
+            LINEAR + "\n[limits]\nq_min_deg = -60\nq_max_deg = 80\n",
+            "unknown key(s) in [limits]: q_max_deg, q_min_deg (expected q_min_mm, q_max_mm); the joints of "
+            "a linear_delta robot are in mm",
+        ),
+        (
+            LINEAR + "\n[limits]\nq_min_mm = [0, 0]\nq_max_mm = 400\n",
+            "limits.q_min_mm must be a number (mm) for all three joints or a list of 3 numbers",
+        ),
+        (
+            LINEAR + "\n[limits]\nq_min_mm = 400\nq_max_mm = 300\n",
+            "[limits] of joint 1: q_min_mm = 400 must be below q_max_mm = 300",
+        ),
+        (
+            LINEAR + "\n[limits]\nq_min_mm = 0\nq_max_mm = inf\n",
+            "limits.q_max_mm of joint 1 must be a finite",
+        ),
+        (
+            "\n".join(
+                ln.replace("180.0", "0.18")
+                .replace("40.0", "0.04")
+                .replace("300.0", "0.3")
+                .replace("50.0", "0.05")
+                .replace("120.0", "0.12")
+                for ln in LINEAR.splitlines()
+            ),
+            "every length in [geometry] is below 5 mm (the longest is rod_length = 0.3); robot files are in "
+            "millimetres",
+        ),
+        (
+            LINEAR.replace("print_radius = 120.0\n", "")
+            .replace("180.0", "0.18")
+            .replace("40.0", "0.04")
+            .replace("300.0", "0.3")
+            .replace("50.0", "0.05"),
+            "these look like metres",
+        ),
+    ],
+)
+def test_bad_linear_delta_robot_files(tmp_path: Path, text: str, message: str) -> None:
+    path = write(tmp_path, "printer.toml", text)
+    with pytest.raises(PkmcalError) as exc:
+        load_robot(path)
+    assert message in str(exc.value)
+    assert str(exc.value).startswith(str(path))
+
+
+def test_degree_limits_are_still_degrees_for_the_rotary_delta(tmp_path: Path) -> None:
+    text = GOOD_ROBOT + "\n[limits]\nq_min_mm = -60\nq_max_mm = 80\n"
+    with pytest.raises(
+        PkmcalError, match=r"expected q_min_deg, q_max_deg\); the joints of a delta robot are in deg"
+    ):
+        load_robot(write(tmp_path, "r.toml", text))
+
+
+def linear_joints() -> ParameterLayout:
+    from pkmcal.robots import get_kind
+
+    return get_kind("linear_delta").models["complete"].joints
+
+
+def test_mm_joints_are_read_and_written_as_they_are(tmp_path: Path) -> None:
+    joints = linear_joints()
+    rng = np.random.default_rng(4)
+    q = rng.uniform(0.2, 1.4, (5, 3))  # small carriage heights: would look like radians as angles
+    pos = rng.uniform(-100, 100, (5, 3))
+    path = tmp_path / "m.csv"
+    write_measurements(path, Measurements(q=q, position=pos, rotvec=None), joints)
+    rows = [[float(v) for v in ln.split(",")] for ln in path.read_text().splitlines()[1:]]
+    np.testing.assert_array_equal(np.array(rows)[:, :3], q)  # mm in the file, not degrees
+    back = read_measurements(path, joints)
+    np.testing.assert_array_equal(back.q, q)
+    # The same file read as angles (no layout: the rotary Delta) is refused as radians.
+    with pytest.raises(PkmcalError, match="look like radians"):
+        read_measurements(path)
+    # Plate-target rows too, and the joints of the compensation.
+    targets = Measurements(
+        q=q[:2],
+        position=None,
+        rotvec=None,
+        target_pose=np.array([0, 0, 1, 1]),
+        target_names=("T1", "T2", "T1", "T2"),
+        target_position=rng.uniform(-100, 100, (4, 3)),
+    )
+    write_measurements(path, targets, joints)
+    assert path.read_text().splitlines()[0] == "pose,target,q1,q2,q3,x,y,z"
+    np.testing.assert_array_equal(read_measurements(path, joints).q, q[:2])
+    write_joints(tmp_path / "j.csv", q, joints)
+    lines = (tmp_path / "j.csv").read_text().splitlines()
+    assert lines[0] == "q1,q2,q3"
+    np.testing.assert_array_equal([[float(v) for v in ln.split(",")] for ln in lines[1:]], q)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "q1,q2,q3,x,y,z\n1,2,3e7,4,5,6\n",
+            "row 2, column q3: '3e7' is not a plausible value (|q3| must be at most 1e+06 mm)",
+        ),
+        ("q1,q2,x,y,z\n1,2,4,5,6\n", "needs columns q1,q2,q3,x,y,z; missing: q3"),
+        (
+            "pose,target,q1,q2,q3,x,y,z\n1,T1,100,200,300,1,2,3\n1,T2,100,200,300.5,1,2,3\n",
+            "row 3: joints of pose '1' differ from its row 2 ([100.0, 200.0, 300.5] vs [100.0, 200.0, "
+            "300.0] mm)",
+        ),
+    ],
+)
+def test_bad_mm_joint_files(tmp_path: Path, text: str, message: str) -> None:
+    path = write(tmp_path, "meas.csv", text)
+    with pytest.raises(PkmcalError) as exc:
+        read_measurements(path, linear_joints())
+    assert message in str(exc.value) and "meas.csv" in str(exc.value)
+    # 3600 is a plausible carriage height in mm, not an angle
+    ok = write(tmp_path, "ok.csv", "q1,q2,q3,x,y,z\n3600,2,3,4,5,6\n")
+    assert read_measurements(ok, linear_joints()).q[0, 0] == 3600.0
+
+
+def test_joint_files_check_the_number_of_joints(tmp_path: Path) -> None:
+    with pytest.raises(PkmcalError, match=r"joints must have shape \(N, 3\) for the joints q1,q2,q3"):
+        write_joints(tmp_path / "j.csv", np.zeros((2, 4)), linear_joints())
+    assert not (tmp_path / "j.csv").exists()
