@@ -107,7 +107,7 @@ def _rotary_closure(model: RobotModel, q: FloatArray, pose: Pose, dk: FloatArray
 def _linear_closure(model: RobotModel, q: FloatArray, pose: Pose, dk: FloatArray) -> FloatArray:
     from pkmcal.robots.linear_delta import complete
 
-    return complete.rod_closure(q, pose, model.geometry, dk)  # uses pose.tcp and pose.R
+    return complete.rod_closure(q, pose.extra, model.geometry, dk)  # the kind's own pose, from forward_pose
 
 
 #: ``(kind, model) -> f(model, q, pose, dk)``: ``|A_ij B_ij| - l_ij`` (mm) of each rod of the robot with
@@ -477,6 +477,7 @@ def test_simulate_identify_recover(kind: str, name: str, variant: str) -> None:
     # The identified model reproduces the measurements ...
     pts, R = predicted(model, meas, found)
     measured = meas.target_position if meas.target_position is not None else meas.position
+    assert measured is not None
     np.testing.assert_allclose(pts, measured, rtol=0, atol=EXACT_MM)
     if meas.rotvec is not None:
         assert R is not None
@@ -495,6 +496,7 @@ def test_simulate_identify_recover(kind: str, name: str, variant: str) -> None:
 
     # The errors, within the base: the difference d = found - true is invisible, S d = 0 to second order,
     # so its base part is fixed by the rest: d_b = -C d_o with S_o = S_b C (C by least squares).
+    assert cal.identification is not None
     ident = cal.identification.identifiability
     base = list(ident.base)
     others = [j for j in range(model.layout.size) if j not in base]
