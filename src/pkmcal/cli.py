@@ -1,4 +1,8 @@
-"""The ``pkmcal`` command line (thin: parses options, calls the library, writes files)."""
+"""The ``pkmcal`` command line (thin: parses options, calls the library, writes files).
+
+Every command works for any registered robot kind (:mod:`pkmcal.robots`), picked by the robot file's
+``kind``: the command line imports the registry only, never a kind's module.
+"""
 
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from pkmcal.errors import PkmcalError
+from pkmcal.robots import Kind, Robot, RobotModel, get_kind, kinds
 
 app = typer.Typer(
     name="pkmcal",
@@ -173,6 +178,39 @@ def _print_planar(summary: dict[str, Any], out: Path) -> None:
 
 ROBOT_OPT = typer.Option("--robot", help="Robot file (TOML), see docs/formats.md.")
 
+#: The robot ``simulate`` uses without ``--robot``: the rotary Delta of examples/irb360.toml.
+DEFAULT_KIND = "delta"
+
+
+def _model_choices(kind: Kind) -> str:
+    """``<complete|simplified>``: the model names of ``kind``, then its aliases."""
+    names = "|".join(kind.models)
+    aliases = ", ".join(f"{a} = {t}" for a, t in kind.aliases.items())
+    return f"<{names}>" + (f" ({aliases})" if aliases else "")
+
+
+def _model_help() -> str:
+    """The ``--model`` help: each kind's models, their sizes and aliases."""
+    per = []
+    for name in kinds():
+        kind = get_kind(name)
+        sizes = ", ".join(f"{m} {cls.layout.size}" for m, cls in kind.models.items())
+        per.append(f"kind {name}: {_model_choices(kind)}, errors: {sizes}")
+    return "Error model of the robot file's kind (complete by default); " + "; ".join(per) + "."
+
+
+def _model(robot: Robot, model: str) -> RobotModel:
+    """The error model ``model`` (a name or an alias) of ``robot``'s kind, or an error naming ``--model``."""
+    kind = get_kind(robot.kind)
+    try:
+        kind.model_name(model)
+    except PkmcalError:
+        names = ", ".join([*kind.models, *kind.aliases])
+        raise PkmcalError(
+            f"--model must be one of {names} for a {kind.name} robot (its error models), got {model!r}"
+        ) from None
+    return kind.model(robot, model)
+
 
 def _read_calibration_file(path: Path) -> dict[str, Any]:
     """The JSON object of a calibration file, or a clear error naming the file."""
@@ -214,11 +252,22 @@ def _command_record() -> dict[str, Any]:
 
 @app.command()
 def simulate(
-    robot: Annotated[Path, ROBOT_OPT],
     out: Annotated[Path, typer.Option("--out", help="Measurement CSV to write.")],
+    robot: Annotated[
+        Path | None,
+        typer.Option(
+            "--robot",
+            help="Robot file (TOML), see docs/formats.md; its kind picks the robot. Default: the rotary "
+            "Delta of examples/irb360.toml.",
+        ),
+    ] = None,
     poses: Annotated[int, typer.Option(help="Number of poses spread over the workspace.")] = 60,
     errors_mm: Annotated[float, typer.Option(help="Std of the length and position errors (mm).")] = 0.3,
-    errors_deg: Annotated[float, typer.Option(help="Std of the actuator rotation errors (deg).")] = 0.03,
+    errors_deg: Annotated[float, typer.Option(help="Std of the angular errors (deg).")] = 0.03,
+    errors_ratio: Annotated[
+        float,
+        typer.Option(help="Std of the dimensionless errors (unit 1: the linear Delta's joint scales)."),
+    ] = 1e-4,
     noise_mm: Annotated[float, typer.Option(help="Position measurement noise, std per axis (mm).")] = 0.01,
     noise_deg: Annotated[
         float, typer.Option(help="Orientation measurement noise, std per axis (deg).")
@@ -230,18 +279,17 @@ def simulate(
         list[str] | None,
         typer.Option(
             "--plate-targets",
-            help="Names of plate targets of the robot file's [targets] to measure instead of the TCP "
+            help="Names of plate targets of the robot file's \\[targets] to measure instead of the TCP "
             "(repeat the option or give a comma-separated list).",
         ),
     ] = None,
     old_targets: Annotated[str | None, typer.Option("--targets", hidden=True)] = None,
 ) -> None:
-    """Make a reproducible imperfect robot (51 complete errors) and its measurements."""
-    from pkmcal.identification import calibration as delta_calibration
+    """Make a reproducible imperfect robot (the complete errors of its kind) and its measurements."""
+    from pkmcal import simulation
     from pkmcal.io.files import check_paths, output_batch, write_json
     from pkmcal.io.measurements import write_measurements
     from pkmcal.io.robot_file import load_robot, robot_to_dict
-    from pkmcal.robots.rotary_delta import complete as delta
 
     if old_targets is not None:
         raise PkmcalError(
@@ -254,26 +302,29 @@ def simulate(
     for option, value in (
         ("--errors-mm", errors_mm),
         ("--errors-deg", errors_deg),
+        ("--errors-ratio", errors_ratio),
         ("--noise-mm", noise_mm),
         ("--noise-deg", noise_deg),
     ):
         _finite(option, value)
-    geometry = load_robot(robot)
+    nominal = get_kind(DEFAULT_KIND).default_robot() if robot is None else load_robot(robot)
+    truth_model = _model(nominal, "complete")
+    lay = truth_model.layout
     rng = np.random.default_rng(seed)
-    dk = delta_calibration.random_errors(delta.COMPLETE_LAYOUT, errors_mm, errors_deg, rng)
+    dk = simulation.random_errors(lay, errors_mm, errors_deg, rng, sigma_ratio=errors_ratio)
     names = tuple(_names(plate_targets)) or None
     if names is not None:
         for t in names:
             try:
-                geometry.target(t)
+                nominal.target(t)
             except PkmcalError as exc:
                 raise PkmcalError(f"--plate-targets: {exc}") from exc
     with _progress_bar(f"simulating {poses} poses", poses >= 10_000) as progress:
         half = (lambda f: progress(0.5 * f)) if progress else None
         rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
-        q = delta_calibration.workspace_joints(geometry, poses, rng, progress=half)
-        meas = delta_calibration.simulate_measurements(
-            geometry,
+        q = simulation.workspace_joints(truth_model, poses, rng, progress=half)
+        meas = simulation.simulate_measurements(
+            nominal,
             dk,
             q,
             noise_mm,
@@ -283,14 +334,16 @@ def simulate(
             targets=names,
             progress=rest,
         )
-    lay = delta.COMPLETE_LAYOUT
     shown = lay.to_display(dk)
+    errors_std: dict[str, float] = {"mm": errors_mm, "deg": errors_deg}
+    if "1" in lay.units:
+        errors_std["ratio"] = errors_ratio
     record = {
-        "model": "complete",
+        "model": truth_model.model,
         "seed": seed,
-        "robot": robot_to_dict(geometry),
+        "robot": robot_to_dict(nominal),
         "poses": poses,
-        "errors_std": {"mm": errors_mm, "deg": errors_deg},
+        "errors_std": errors_std,
         "noise": {"mm": noise_mm, "deg": noise_deg},
         "position_only": position_only,
         "parameters": [
@@ -300,7 +353,7 @@ def simulate(
         **_command_record(),
     }
     with output_batch() as batch:
-        write_measurements(batch.stage(out), meas)
+        write_measurements(batch.stage(out), meas, truth_model.joints)
         if truth is not None:
             write_json(batch.stage(truth), record)
     console.print(
@@ -362,12 +415,7 @@ def identify_cmd(
     robot: Annotated[Path, ROBOT_OPT],
     measurements: Annotated[Path, typer.Option("--measurements", help="Measurement CSV.")],
     out: Annotated[Path, typer.Option("--out", help="Calibration file (JSON) to write.")],
-    model: Annotated[
-        Literal["complete", "simplified"],
-        typer.Option(
-            help="complete (51 errors) or simplified (the classical virtual-rod model, 33).",
-        ),
-    ] = "complete",
+    model: Annotated[str, typer.Option(metavar="MODEL", help=_model_help())] = "complete",
     method: Annotated[
         Literal["nonlinear", "first-order"],
         typer.Option(
@@ -420,7 +468,7 @@ def identify_cmd(
     ] = False,
 ) -> None:
     """Identify the robot's errors from measurements and write a calibration file."""
-    from pkmcal.identification import workflow as delta_identify
+    from pkmcal.identification import workflow
     from pkmcal.identification.problem import fit_rigid
     from pkmcal.identification.registration import registration_info, rigid_fit_covariance
     from pkmcal.io.files import check_paths, output_batch, write_json
@@ -436,12 +484,13 @@ def identify_cmd(
     _finite("--sigma-mm", sigma_mm, positive=True)
     _finite("--sigma-deg", sigma_deg, positive=True)
     _finite("--outlier-threshold", outlier_threshold, positive=True)
-    validation = delta_identify.Validation.parse(validate)
+    validation = workflow.Validation.parse(validate)
     fixed = _parse_assignments(_names(fix), "--fix", with_std=False)
     priors = _parse_assignments(_names(prior), "--prior", with_std=True)
     subset = _names(only) or None
-    geometry = load_robot(robot)
-    meas = read_measurements(measurements)
+    nominal = load_robot(robot)
+    joints = _model(nominal, model).joints
+    meas = read_measurements(measurements, joints)
     reg = None
     reg_info: dict[str, Any] | None = None
     if registration is not None:
@@ -461,8 +510,8 @@ def identify_cmd(
             **registration_info(reg_cov),
         }
     with _progress_bar(f"identifying from {meas.n_poses} poses", meas.n_poses >= 2000) as progress:
-        cal = delta_identify.identify(
-            geometry,
+        cal = workflow.identify(
+            nominal,
             meas,
             model=model,
             method=method,
@@ -619,7 +668,12 @@ def compensate(
     robot: Annotated[Path, ROBOT_OPT],
     calibration: Annotated[Path, typer.Option("--calibration", help="Calibration file from identify.")],
     targets: Annotated[Path, typer.Option("--targets", help="Target CSV x,y,z (mm, base frame).")],
-    out: Annotated[Path, typer.Option("--out", help="Joint CSV q1,q2,q3 (deg) to write.")],
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out", help="Joint CSV q1,q2,q3 to write (deg for revolute joints, mm for prismatic ones)."
+        ),
+    ],
     method: Annotated[
         Literal["exact", "approx"],
         typer.Option(
@@ -638,17 +692,18 @@ def compensate(
 
     from pkmcal.identification.calibration import calibration_from_dict
     from pkmcal.io.files import atomic_open, check_paths
-    from pkmcal.io.measurements import JOINT_COLUMNS, format_joint_rows, iter_targets
+    from pkmcal.io.measurements import format_joint_rows, iter_targets, joint_columns
     from pkmcal.io.robot_file import load_robot
 
     check_paths(
         {"--robot": robot, "--calibration": calibration, "--targets": targets},
         {"--out": out},
     )
-    geometry = load_robot(robot)
+    nominal = load_robot(robot)
     data = _read_calibration_file(calibration)
     cal = calibration_from_dict(data, source=str(calibration))
-    cal.check_robot(geometry)
+    cal.check_robot(nominal)
+    joints = _model(nominal, cal.model).joints
     if not accept_frame_shift:
         cal.check_frame()  # once, before any target: the refusal names --accept-frame-shift
     kwargs: dict[str, Any] = {"accept_frame_shift": True}  # checked above
@@ -662,14 +717,14 @@ def compensate(
     # Streamed in chunks: memory stays bounded for any number of targets; the output appears only once
     # every chunk has been compensated (atomic rename), so an error leaves no half-written file.
     with atomic_open(out) as fh:
-        fh.write(",".join(JOINT_COLUMNS) + "\n")
+        fh.write(",".join(joint_columns(joints)) + "\n")
         for first_row, x in iter_targets(targets):
             try:
-                q = cal.compensate(x, geometry, method=method, **kwargs)
+                q = cal.compensate(x, nominal, method=method, **kwargs)
             except PkmcalError as exc:
-                detail = _failing_rows(cal, x, geometry, method, first_row, kwargs) or exc
+                detail = _failing_rows(cal, x, nominal, method, first_row, kwargs) or exc
                 raise PkmcalError(f"{targets}: {detail}") from exc
-            fh.write(format_joint_rows(q))
+            fh.write(format_joint_rows(q, joints))
             total += x.shape[0]
     used = (
         f"{method} compensation"
@@ -680,13 +735,13 @@ def compensate(
 
 
 def _failing_rows(
-    cal: Any, x: Any, geometry: Any, method: str, first_row: int = 2, kwargs: dict[str, Any] | None = None
+    cal: Any, x: Any, robot: Robot, method: str, first_row: int = 2, kwargs: dict[str, Any] | None = None
 ) -> str:
     """On the failure path only: which target rows cannot be compensated, and why (first five)."""
     bad = []
     for k in range(x.shape[0]):
         try:
-            cal.compensate(x[k : k + 1], geometry, method=method, **(kwargs or {}))
+            cal.compensate(x[k : k + 1], robot, method=method, **(kwargs or {}))
         except PkmcalError as exc:
             bad.append(f"row {k + first_row} (x, y, z = {', '.join(f'{v:g}' for v in x[k])} mm): {exc}")
         if len(bad) == 5:
@@ -739,10 +794,62 @@ def reproduce_delta(
     console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
 
 
-def _print_evaluation(summary: dict[str, Any]) -> None:
+@reproduce_app.command("linear-delta")
+def reproduce_linear_delta(
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/linear-delta"),
+    seed: Annotated[int, typer.Option(help="Seed of errors, poses and noise.")] = 0,
+    poses: Annotated[int, typer.Option(help="Identification poses.")] = 60,
+    noise_mm: Annotated[float, typer.Option(help="Nozzle position noise, std per axis (mm).")] = 0.01,
+    noise_deg: Annotated[float, typer.Option(help="Effector orientation noise, std per axis (deg).")] = 0.002,
+    errors_mm: Annotated[
+        float, typer.Option(help="Std of the length, offset and endstop errors (mm).")
+    ] = 0.1,
+    errors_deg: Annotated[float, typer.Option(help="Std of the towers' tilt errors (deg).")] = 0.05,
+    errors_ratio: Annotated[
+        float, typer.Option(help="Std of the joint-scale (step-distance) errors (dimensionless).")
+    ] = 1e-4,
+) -> None:
+    """The same comparison on a linear Delta (a 3D printer): no, classical and complete calibration at
+    several nozzle offsets."""
+    from pkmcal.io.files import ensure_dir, write_json
+    from pkmcal.plots import error_histogram_figure, save_figure, workspace_error_figure
+    from pkmcal.studies.linear_delta import LinearDeltaStudyConfig, run_linear_delta_study, study_summary
+
+    cfg = LinearDeltaStudyConfig(
+        seed=seed,
+        poses=poses,
+        noise_mm=noise_mm,
+        noise_deg=noise_deg,
+        errors_mm=errors_mm,
+        errors_deg=errors_deg,
+        errors_ratio=errors_ratio,
+    )
+    with console.status("simulating, identifying and evaluating the linear Delta..."):
+        result = run_linear_delta_study(cfg)
+    summary = study_summary(result)
+    ensure_dir(out)
+    figures = []
+    for h, per in result.errors.items():
+        name = f"workspace_h{h:g}.png"
+        measured = " (the measured nozzle)" if h == cfg.measured_h else ""
+        title = f"Linear Delta, nozzle error over the print area, nozzle h = {h:g} mm{measured}"
+        save_figure(workspace_error_figure(result.targets[h], per, title), out / name)
+        figures.append(name)
+    hist = {f"h = {h:g} mm": per for h, per in result.errors.items()}
+    floors = {f"h = {h:g} mm": float(np.max(f["full"])) for h, f in result.floor.items()}
+    title = "Linear Delta, nozzle error after compensation (floor: full-pose nonlinear identification)"
+    save_figure(error_histogram_figure(hist, title, floors), out / "histograms.png")
+    figures.append("histograms.png")
+    summary["figures"] = figures
+    write_json(out / "summary.json", summary)
+    _print_evaluation(summary, "nozzle")
+    console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
+
+
+def _print_evaluation(summary: dict[str, Any], point: str = "TCP") -> None:
     ranks = ", ".join(f"{k} {v['rank']}/{v['n_parameters']}" for k, v in summary["identification"].items())
-    console.print(f"[bold]delta[/bold]: ranks {ranks}", highlight=False)
-    ev = Table(title="TCP error after compensation, max / RMS (mm)")
+    console.print(f"[bold]{escape(str(summary['mechanism']))}[/bold]: ranks {ranks}", highlight=False)
+    ev = Table(title=f"{point} error after compensation, max / RMS (mm)")
     ev.add_column("tool h (mm)")
     strategies = list(next(iter(summary["evaluation"].values())))
     for s in strategies:
