@@ -390,6 +390,14 @@ def test_rotary_robot_to_dict_accepts_a_robot_or_a_geometry() -> None:
         (LINEAR.replace("tcp = [0.0, 0.0, -30.0]", "tcp = [0.0, -30.0]"), "tcp must be a list of 3"),
         (LINEAR.replace("rod_length = 300.0", "rod_length = 200.0"), "geometry.rod_length (200 mm) must"),
         (
+            LINEAR.replace("rod_length = 300.0", "rod_length = 1e300"),
+            "geometry.rod_length = 1e+300 is not a plausible value (a finite number of mm",
+        ),
+        (
+            LINEAR.replace("rod_spacing = 50.0", "rod_spacing = nan"),
+            "geometry.rod_spacing = nan is not a plausible",
+        ),
+        (
             LINEAR + "\n[limits]\nq_min_deg = -60\nq_max_deg = 80\n",
             "unknown key(s) in [limits]: q_max_deg, q_min_deg (expected q_min_mm, q_max_mm); the joints of "
             "a linear_delta robot are in mm",

@@ -37,6 +37,8 @@ from pkmcal.io.measurements import (
     read_targets,
 )
 from pkmcal.io.robot_file import load_robot, robot_to_dict, robot_to_toml
+from pkmcal.robots import Robot
+from pkmcal.robots.linear_delta import LinearDeltaGeometry
 from pkmcal.robots.rotary_delta import delta_geometry
 from pkmcal.robots.rotary_delta.classical import CLASSICAL_LAYOUT, DeltaGeometry
 from pkmcal.robots.rotary_delta.complete import COMPLETE_LAYOUT
@@ -426,8 +428,8 @@ TOML_VALUES = st.sampled_from(
 
 
 @st.composite
-def robot_texts(draw: st.DrawFn) -> tuple[bytes, bool]:
-    lines = list(ROBOT_LINES)
+def robot_texts(draw: st.DrawFn, base: tuple[str, ...] = tuple(ROBOT_LINES)) -> tuple[bytes, bool]:
+    lines = list(base)
     lossless = True
     for _ in range(draw(st.integers(1, 3))):
         kind = draw(st.sampled_from(["value", "delete", "duplicate", "rename", "flip", "bom", "crlf", "cut"]))
@@ -487,6 +489,46 @@ def test_robot_toml(workdir: Path, case: tuple[bytes, bool]) -> None:
     assert delta_geometry(load_robot(again)) == g
     if lossless:
         assert g == ROBOT
+
+
+#: A printer (kind = "linear_delta", joints in mm) with every optional key of a robot file.
+PRINTER = Robot(
+    kind="linear_delta",
+    geometry=LinearDeltaGeometry(),
+    tool=(0.0, 0.0, -30.0),
+    targets=(("T1", (20.0, 0.0, -5.0)),),
+    name="kossel",
+    serial="K-7",
+    joint_limits=((0.0, 600.0),) * 3,
+)
+
+
+@SETTINGS
+@given(robot_texts(tuple(robot_to_toml(PRINTER).splitlines())))
+def test_linear_delta_robot_toml(workdir: Path, case: tuple[bytes, bool]) -> None:
+    raw, lossless = case
+    path = workdir / "printer.toml"
+    path.write_bytes(raw)
+    try:
+        robot = load_robot(path)
+    except PkmcalError as exc:
+        assert "printer.toml" in str(exc), str(exc)
+        assert not lossless, str(exc)
+        return
+    # A valid parse: a printer of finite millimetres, written back as it was read.
+    if robot.kind == "linear_delta":
+        g = robot.geometry
+        for name in ("tower_radius", "effector_radius", "rod_length", "rod_spacing", "print_radius"):
+            assert 0 < getattr(g, name) <= 1e6
+        assert g.tcp == robot.tool
+    _finite(robot.tool, [p for _, p in robot.targets])
+    if robot.joint_limits is not None:
+        assert all(np.isfinite(lo) and np.isfinite(hi) and lo < hi for lo, hi in robot.joint_limits)
+    again = workdir / "again.toml"
+    again.write_text(robot_to_toml(robot))
+    assert load_robot(again) == robot
+    if lossless:
+        assert robot == PRINTER
 
 
 # --- calibration files ----------------------------------------------------------------------------------

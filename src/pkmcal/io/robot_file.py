@@ -113,6 +113,9 @@ def robot_from_dict(data: Mapping[str, Any], source: str = "robot") -> Robot:
     if not isinstance(geo, dict):
         raise PkmcalError(f"{source}: missing table [geometry]")
     table = {k: v for k, v in geo.items() if k != "tcp"}
+    for key, v in table.items():
+        if _is_number(v):  # every number of [geometry] is mm, whatever the kind; the kind checks the rest
+            _plausible(v, f"geometry.{key}", source)
     try:
         geometry = kind.read_geometry(table, source)
     except PkmcalError as exc:
