@@ -361,7 +361,7 @@ def test_joints_beyond_a_km_and_a_calibration_of_another_kind(
         "--out",
         tmp_path / "j.csv",
     )
-    assert "linear_delta" in err and "delta" in err
+    assert "kind 'linear_delta' in the calibration, 'delta' in the robot file" in err
     assert not (tmp_path / "j.csv").exists()
 
 
@@ -425,3 +425,50 @@ def test_reproduce_linear_delta_writes_the_studys_figures_and_summary(tmp_path: 
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "linear_delta: ranks" in proc.stdout and "nozzle error after compensation" in proc.stdout
     assert not list(out.glob(".*.tmp"))
+
+
+def test_plate_targets_on_the_effector(tmp_path: Path) -> None:
+    robot = tmp_path / "targets.toml"
+    robot.write_text(
+        PRINTER + "\n[targets]  # effector frame, mm\nT1 = [40.0, 0.0, -5.0]\nT2 = [-20.0, 35.0, -5.0]\n"
+        "T3 = [-20.0, -35.0, -25.0]\n"
+    )
+    meas = tmp_path / "targets.csv"
+    ok(
+        "simulate",
+        "--robot",
+        robot,
+        "--plate-targets",
+        "T1,T2,T3",
+        "--poses",
+        "40",
+        "--seed",
+        "2",
+        "--out",
+        meas,
+    )
+    header, values = read_csv_rows(meas)
+    assert header == ["pose", "target", "q1", "q2", "q3", "x", "y", "z"]
+    assert [row[1] for row in values[:3]] == ["T1", "T2", "T3"]
+    q = np.array([[float(c) for c in row[2:5]] for row in values])
+    lo, hi = np.array(load_robot(robot).joint_limits).T
+    assert np.all((q > lo) & (q < hi))  # mm
+    ok(
+        "identify",
+        "--robot",
+        robot,
+        "--measurements",
+        meas,
+        "--validate",
+        "none",
+        "--out",
+        tmp_path / "c.json",
+    )
+    info = json.loads((tmp_path / "c.json").read_text())
+    assert info["measured"] == "targets" and info["robot"]["targets"]["T3"] == [-20.0, -35.0, -25.0]
+    assert 0.7 < info["sigma0"] < 1.4
+
+
+def read_csv_rows(path: Path) -> tuple[list[str], list[list[str]]]:
+    lines = path.read_text().splitlines()
+    return lines[0].split(","), [ln.split(",") for ln in lines[1:]]
