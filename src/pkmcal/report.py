@@ -1,17 +1,21 @@
-"""One self-contained HTML report of a calibration file (the dict ``pkmcal identify`` writes).
+"""One self-contained HTML report of a calibration: a
+:class:`~pkmcal.identification.result.CalibrationRecord`, or the calibration file's parsed JSON, read first by
+:func:`pkmcal.io.calibration_file.read_calibration`.
 
-Reads the calibration dict; the only computation beyond display statistics (correlations) is the TCP error
+Reads the record's attributes; the only computation beyond display statistics (correlations) is the TCP error
 over the workspace before and after compensation
 (:func:`pkmcal.studies.rotary_delta.calibration_workspace_error`),
 from the identified parameters and their covariance. Figures are drawn with Matplotlib into PNG data URIs and
 the CSS is inline, so the report is one file that refers to nothing outside itself. Every text taken from the
-file is HTML-escaped. Keys added by later versions (``verdict``, ``warnings``, ``created``, per-pose residuals
-in mm, per-point validation, robot name and serial) are shown when present; older files render without them.
+file is HTML-escaped. Parts added by later versions (the verdict, the warnings, the creation time, per-pose
+residuals in mm, per-point validation, robot name and serial) are shown when present; older files render
+without them.
 """
 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import datetime
 import html
 import io
@@ -29,23 +33,27 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from pkmcal.errors import PkmcalError
+from pkmcal.identification.result import (
+    CalibrationRecord,
+    FrameEstimate,
+    ParameterEstimate,
+    Residuals,
+    ResidualStatistics,
+    ValidationResult,
+    ValidationScores,
+)
+from pkmcal.io.calibration_file import read_calibration, write_calibration
 from pkmcal.io.files import write_with
 from pkmcal.params import FloatArray
 
-#: Keys every calibration file written by ``identify`` has and the report cannot do without.
-REQUIRED_KEYS: tuple[str, ...] = (
-    "model", "method", "n_poses", "n_equations", "sigma", "sigma0", "residuals", "pose_residuals", "rank",
-    "n_parameters", "parameters", "base", "unidentifiable", "no_effect", "combinations", "condition_number",
-    "covariance",
-)  # fmt: skip
-#: Rows of the residual statistics table: key in ``residuals.before`` / ``after``, label.
+#: Rows of the residual statistics table: attribute of :class:`ResidualStatistics`, label.
 _RESIDUAL_ROWS = {
     "position_rms_mm": "position RMS (mm)",
     "position_max_mm": "position max (mm)",
     "orientation_rms_deg": "orientation RMS (deg)",
     "orientation_max_deg": "orientation max (deg)",
 }
-#: Rows of the validation table: key in ``validation``, label.
+#: Rows of the validation table: attribute of :class:`ValidationScores`, label.
 _VALIDATION_ROWS = {
     "folds": "folds",
     "points": "held-out points",
@@ -54,7 +62,6 @@ _VALIDATION_ROWS = {
     "predicted_rms_mm": "predicted RMS (mm)",
     "floor_rms_mm": "floor RMS (mm)",
     "ratio": "ratio achieved / predicted",
-    "poses_used": "poses used",
 }
 
 _CSS = """
@@ -134,50 +141,6 @@ def _img(fig: Figure, alt: str) -> str:
     return f'<figure><img alt="{_e(alt)}" src="data:image/png;base64,{data}"></figure>'
 
 
-def _check(cal: object) -> None:
-    if not isinstance(cal, Mapping):
-        raise PkmcalError(f"calibration must be a dict (a calibration file), got {type(cal).__name__}")
-    missing = [k for k in REQUIRED_KEYS if k not in cal]
-    if missing:
-        raise PkmcalError(f"calibration needs the keys of a calibration file; missing: {', '.join(missing)}")
-    for k, p in enumerate(cal["parameters"]):
-        if not isinstance(p, Mapping) or "name" not in p or "value" not in p:
-            raise PkmcalError(f"calibration parameters[{k}] needs 'name' and 'value', got {p!r}")
-
-
-def _pose_residuals(cal: Mapping[str, Any]) -> tuple[list[str], FloatArray, FloatArray]:
-    """Pose labels and RMS standardised residuals (sigma units) before and after, shapes (N,)."""
-    pr = cal["pose_residuals"]
-    labels = [str(s) for s in pr.get("labels", [])]
-    before = np.asarray(pr.get("before_sigma", []), dtype=float)
-    after = np.asarray(pr.get("after_sigma", []), dtype=float)
-    n_labels = len(labels)
-    if n_labels != after.size:
-        # Poses dropped from the fit may be listed in labels but have no statistics.
-        flagged = {str(p["pose"]) for p in (cal.get("outliers") or {}).get("poses", [])}
-        labels = [s for s in labels if s not in flagged]
-    if before.shape != after.shape or len(labels) != after.size:
-        raise PkmcalError(
-            f"calibration pose_residuals: {n_labels} labels, {before.size} before_sigma and "
-            f"{after.size} after_sigma values do not match"
-        )
-    return labels, before, after
-
-
-def _threshold_sigma(cal: Mapping[str, Any], after: FloatArray) -> float | None:
-    """The outlier limit in sigma units: ``limit_sigma`` of the file, else ``threshold`` times the typical
-    pose residual recomputed from the residuals after identification (3 rows per pose).
-    """
-    outl = cal.get("outliers") or {}
-    if "limit_sigma" in outl:
-        return float(outl["limit_sigma"])
-    threshold = outl.get("threshold")
-    if threshold is None or after.size == 0:
-        return None
-    typical = max(1.0, float(np.median(after)) / math.sqrt(float(scipy.stats.chi2.median(3)) / 3))
-    return float(threshold) * typical
-
-
 #: Widest figure (in at 100 dpi) that fits the report's column without being scaled down.
 _MAX_WIDTH_IN = 10.4
 
@@ -244,7 +207,7 @@ def _pose_figure(
     )
 
 
-def _histogram_figure(cal: Mapping[str, Any], after: FloatArray) -> Figure:
+def _histogram_figure(rec: CalibrationRecord, after: FloatArray) -> Figure:
     fig = Figure(figsize=(8.0, 4.8), layout="constrained")
     ax = fig.add_subplot()
     n = after.size
@@ -253,19 +216,19 @@ def _histogram_figure(cal: Mapping[str, Any], after: FloatArray) -> Figure:
     hi = max(10.0, 1.1 * float(after.max())) if n else 10.0
     bins = np.geomspace(lo, hi, 41)
     ax.hist(np.clip(after, lo, hi), bins=bins.tolist(), color="tab:blue", alpha=0.7, label=f"poses ({n})")
-    rows = (int(cal["n_equations"]) - len(cal.get("priors") or {})) / max(n, 1)
+    rows = (rec.measurement.n_equations - len(rec.options.priors)) / max(n, 1)
     if n and rows == int(rows) and rows >= 1:
         # Pure noise of the stated sigma: each pose's RMS is chi(k)/sqrt(k), shrunk by the fitted dof.
         k, m = int(rows), int(rows) * n
-        p = int(cal.get("nonlinear", {}).get("n_free", cal["rank"]))
+        p = rec.nonlinear.n_free if rec.nonlinear is not None else rec.identifiability.rank
         shrink = math.sqrt(max(m - p, 1) / m)
         expected = n * np.diff(scipy.stats.chi.cdf(bins * math.sqrt(k) / shrink, k))
         ax.stairs(
             expected, bins, color="k", lw=1.4, label=f"expected for noise of the stated σ ({k} rows/pose)"
         )
     ax.axvline(1.0, color="k", ls="--", lw=0.9, label="1 σ")
-    sigma0 = cal["sigma0"]
-    if isinstance(sigma0, int | float) and math.isfinite(sigma0) and sigma0 > 0:
+    sigma0 = rec.sigma0
+    if math.isfinite(sigma0) and sigma0 > 0:
         ax.axvline(float(sigma0), color="tab:orange", lw=1.3, label=f"σ0 = {sigma0:.3g} (a posteriori)")
     ax.set_xscale("log")
     ax.set_xlabel("RMS standardised residual of a pose after identification (σ, log scale)")
@@ -312,98 +275,100 @@ def _correlation_figure(names: list[str], corr: FloatArray) -> Figure:
     return fig
 
 
-def _parameter_table(params: Sequence[Mapping[str, Any]]) -> str:
+def _parameter_table(params: Sequence[ParameterEstimate]) -> str:
     rows, classes = [], []
     for p in params:
-        if p.get("fixed"):
-            note: object = "fixed"
-        elif "absorbed_into" in p:
-            note = p["absorbed_into"] or "–"
-        else:
-            note = ""
-        keys = ("std", "unit", "identifiable", "estimated")
-        rows.append([p["name"], p["value"], *(p.get(k) for k in keys), note])
-        classes.append("" if p.get("estimated", True) else "held")
+        note: object = ""
+        if p.fixed:
+            note = "fixed"
+        elif p.absorbed_into is not None:
+            note = list(p.absorbed_into) or "–"
+        rows.append([p.name, p.value, p.std, p.unit, p.identifiable, p.estimated, note])
+        classes.append("held" if p.estimated is False else "")
     header = ["name", "value", "std", "unit", "identifiable", "estimated", "absorbed into / fixed"]
     return _table(header, rows, classes)
 
 
-def _residual_section(res: Mapping[str, Any]) -> str:
-    before, after = res.get("before", {}), res.get("after", {})
+def _residual_section(res: Residuals) -> str:
+    def stat(s: ResidualStatistics, name: str) -> float | None:
+        value: float | None = getattr(s, name)
+        return value
+
     rows = [
-        [label, before.get(k), after.get(k)]
+        [label, stat(res.before, k), stat(res.after, k)]
         for k, label in _RESIDUAL_ROWS.items()
-        if k in before or k in after
+        if stat(res.before, k) is not None or stat(res.after, k) is not None
     ]
     return _table(["residual", "before", "after"], rows)
 
 
-def _identifiability(cal: Mapping[str, Any]) -> str:
-    combos = cal["combinations"]
+def _identifiability(rec: CalibrationRecord) -> str:
+    ident, opts = rec.identifiability, rec.options
     pairs: list[tuple[str, object]] = [
-        ("rank", f"{cal['rank']} of {cal['n_parameters']}"),
-        (f"base ({len(cal['base'])})", list(cal["base"])),
-        (f"unidentifiable ({len(cal['unidentifiable'])})", list(cal["unidentifiable"])),
-        ("no effect", list(cal["no_effect"])),
-        ("condition number", cal["condition_number"]),
-        ("observability index", cal.get("observability_index")),
-        ("fixed", [f"{k} = {v}" for k, v in (cal.get("fixed") or {}).items()]),
-        ("priors", [f"{k} = {v['value']} ± {v['std']}" for k, v in (cal.get("priors") or {}).items()]),
-        ("only", cal.get("only") or "all"),
+        ("rank", f"{ident.rank} of {ident.n_parameters}"),
+        (f"base ({len(ident.base)})", list(ident.base)),
+        (f"unidentifiable ({len(ident.unidentifiable)})", list(ident.unidentifiable)),
+        ("no effect", list(ident.no_effect)),
+        ("condition number", ident.condition_number),
+        ("observability index", ident.observability_index),
+        ("fixed", [f"{k} = {v}" for k, v in opts.fixed.items()]),
+        ("priors", [f"{k} = {v.value} ± {v.std}" for k, v in opts.priors.items()]),
+        ("only", list(opts.only) if opts.only else "all"),
     ]
     out = _kv(pairs)
-    nl = cal.get("nonlinear")
-    if nl:
-        conv = nl.get("convergence") or {}
-        held = list(nl.get("held", []))
+    nl = rec.nonlinear
+    if nl is not None:
+        conv = nl.convergence
         rows = [
-            ("free / held", f"{nl.get('n_free', len(nl.get('free', [])))} free, {len(held)} held"),
-            ("held", held),
-            ("numerical rank at solution", nl.get("numerical_rank_at_solution")),
-            *((f"convergence: {k}", v) for k, v in conv.items()),
+            ("free / held", f"{nl.n_free} free, {len(nl.held)} held"),
+            ("held", list(nl.held)),
+            ("numerical rank at solution", nl.numerical_rank_at_solution),
+            *(
+                (f"convergence: {f.name}", getattr(conv, f.name))
+                for f in (dataclasses.fields(conv) if conv is not None else ())
+            ),
         ]
         out += "<h3>Nonlinear fit</h3>" + _kv(rows)
     out += "<h3>Absorbed combinations</h3>"
+    combos = ident.combinations
     return out + (
         _table(["base parameter", "identified combination"], combos.items()) if combos else "<p>none</p>"
     )
 
 
-def _outliers(cal: Mapping[str, Any]) -> str:
-    out = cal.get("outliers")
-    if not out:
-        return "<p>No outlier check in this file.</p>"
-    text = f"<p>mode {_e(out.get('mode'))}, threshold {_num(out.get('threshold'))} × typical"
-    text += f", flagged poses used in the fit: {_num(out.get('used_in_fit'))}. The residual is the statistic"
+def _outliers(rec: CalibrationRecord) -> str:
+    out = rec.outliers
+    text = f"<p>mode {_e(out.mode)}, threshold {_num(out.threshold)} × typical"
+    text += f", flagged poses used in the fit: {_num(out.used_in_fit)}. The residual is the statistic"
     text += " the check used (first-order fit of a forward search, or the robust fit), not the final one.</p>"
-    rows = [[p["pose"], p["residual_sigma"], p["reason"]] for p in out.get("poses", [])]
+    rows = [[p.pose, p.residual_sigma, p.reason] for p in out.poses]
     return text + (_table(["pose", "residual (σ)", "reason"], rows) if rows else "<p>none flagged</p>")
 
 
-def _validation(val: Mapping[str, Any] | None) -> str:
-    if not val or val.get("kind") == "none":
+def _validation(val: ValidationResult) -> str:
+    if val.outcome == "not-run":
         return "<p>not run</p>"
-    if "skipped" in val:
-        return f"<p>{_e(val.get('kind'))} {_num(val.get('value'))}: skipped: {_e(val['skipped'])}</p>"
-    pairs = [(label, val.get(k)) for k, label in _VALIDATION_ROWS.items() if k in val]
-    return (
-        _kv([("kind", f"{val.get('kind')} {_num(val.get('value'))}"), *pairs])
-        + f'<p class="note">{_e(val.get("note", ""))}</p>'
-    )
+    if val.scores is None:
+        return f"<p>{_e(val.kind)} {_num(val.value)}: skipped: {_e(val.skipped_reason)}</p>"
+    scores = val.scores
+    pairs: list[tuple[str, object]] = [(label, getattr(scores, k)) for k, label in _VALIDATION_ROWS.items()]
+    if val.poses_used is not None:
+        pairs.append(("poses used", val.poses_used))
+    return _kv([("kind", f"{val.kind} {_num(val.value)}"), *pairs]) + f'<p class="note">{_e(scores.note)}</p>'
 
 
-def _frame(fe: Mapping[str, Any]) -> str:
-    warn = f'<div class="warning">⚠ {_e(fe["warning"])}</div>' if fe.get("warning") else ""
-    rot = [f"{v:.4g}" for v in fe.get("base_from_tracker_rotation_deg", [])]
-    shift = [f"{v:.4g}" for v in fe.get("base_from_tracker_translation_mm", [])]
+def _frame(fe: FrameEstimate) -> str:
+    warn = f'<div class="warning">⚠ {_e(fe.warning)}</div>' if fe.warning else ""
+    rot = [f"{v:.4g}" for v in fe.base_from_tracker_rotation_deg]
+    shift = [f"{v:.4g}" for v in fe.base_from_tracker_translation_mm]
     pairs: list[tuple[str, object]] = [
-        ("source", fe.get("source")),
-        ("separable", fe.get("separable", [])),
-        ("not separable", fe.get("not_separable", [])),
+        ("source", fe.source),
+        ("separable", list(fe.separable)),
+        ("not separable", list(fe.not_separable)),
         ("base from tracker rotation vector (deg)", rot),
         ("base from tracker translation (mm)", shift),
     ]
-    return warn + _kv(pairs) + _parameter_table(fe.get("parameters", []))
+    return warn + _kv(pairs) + _parameter_table(fe.parameters)
 
 
 def _options(text: str) -> str:
@@ -411,11 +376,11 @@ def _options(text: str) -> str:
     return re.sub(r"(?<![\w-])(--[a-z][a-z0-9-]*)", r'<span class="opt">\1</span>', text)
 
 
-def _verdict(cal: Mapping[str, Any]) -> str:
+def _verdict(rec: CalibrationRecord) -> str:
     """The verdict line and the list of warnings, for the top of the report."""
-    verdict = cal.get("verdict")
-    warnings = [w for w in cal.get("warnings") or [] if isinstance(w, Mapping)]
-    if isinstance(verdict, str) and verdict:
+    verdict = rec.verdict
+    warnings = list(rec.warnings or ())
+    if verdict:
         cls = "ok" if verdict.startswith("ok") and not warnings else "check"
         head = f'<div class="verdict {cls}">{"✔" if cls == "ok" else "⚠"} verdict: {_e(verdict)}</div>'
     elif warnings:
@@ -427,25 +392,23 @@ def _verdict(cal: Mapping[str, Any]) -> str:
         )
     if not warnings:
         return head
-    items = "".join(
-        f"<li><code>{_e(w.get('code', 'warning'))}</code> {_options(_e(w.get('message', '')))}</li>"
-        for w in warnings
-    )
+    items = "".join(f"<li><code>{_e(w.code)}</code> {_options(_e(w.message))}</li>" for w in warnings)
     return head + f'<ul class="warnings">{items}</ul>'
 
 
-def _date(cal: Mapping[str, Any]) -> tuple[str, object]:
+def _date(rec: CalibrationRecord) -> tuple[str, object]:
     """``(label, value)`` of the date row: the calibration's creation time, else the report's."""
-    created = cal.get("created")
-    if isinstance(created, str) and created:
+    created = rec.provenance.created
+    if created:
         return "calibration created", created
     now = datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat()
     return "report written", f"{now} (the calibration file records no creation time)"
 
 
-def _robot(cal: Mapping[str, Any]) -> str:
-    """Name, serial and the nominal geometry of the robot file recorded in the calibration."""
-    robot = cal.get("robot")
+def _robot(rec: CalibrationRecord) -> str:
+    """Name, serial and the nominal geometry of the robot table recorded in the calibration (the robot
+    file's own table, shown as written: these are the nominal values the errors refer to)."""
+    robot = rec.robot
     if not isinstance(robot, Mapping) or not isinstance(robot.get("geometry"), Mapping):
         return "<p>No robot recorded in this file.</p>"
     pairs: list[tuple[str, object]] = [(k, robot.get(k)) for k in ("name", "serial") if robot.get(k)]
@@ -466,21 +429,6 @@ def _robot(cal: Mapping[str, Any]) -> str:
         ]
         out += "<h3>Measurement targets (plate frame, mm)</h3>" + _table(["target", "x", "y", "z"], rows)
     return out
-
-
-def _pose_mm(cal: Mapping[str, Any], n: int) -> tuple[FloatArray, FloatArray] | None:
-    """Per-pose RMS position residuals (mm) before and after, when the file has them for the ``n`` poses."""
-    pr = cal["pose_residuals"]
-    if "after_mm" not in pr or "before_mm" not in pr:
-        return None
-    before = np.asarray(pr["before_mm"], dtype=float)
-    after = np.asarray(pr["after_mm"], dtype=float)
-    if before.shape != (n,) or after.shape != (n,):
-        raise PkmcalError(
-            f"calibration pose_residuals: {before.size} before_mm and {after.size} after_mm values for "
-            f"{n} poses"
-        )
-    return before, after
 
 
 def _pose_mm_figure(labels: list[str], before: FloatArray, after: FloatArray, flagged: set[str]) -> Figure:
@@ -515,26 +463,19 @@ def _pose_table(
     )
 
 
-def _validation_points(val: Mapping[str, Any]) -> tuple[list[str], FloatArray, FloatArray] | None:
-    pp = val.get("per_point")
-    if not isinstance(pp, Mapping):
+def _validation_points(scores: ValidationScores) -> tuple[list[str], FloatArray, FloatArray] | None:
+    """Labels, achieved and predicted errors (mm) of the held-out points, when the record has any."""
+    pp = scores.per_point
+    if pp is None or pp.achieved_mm.size == 0:
         return None
-    achieved = np.asarray(pp.get("achieved_mm", []), dtype=float)
-    predicted = np.asarray(pp.get("predicted_mm", []), dtype=float)
-    labels = [str(s) for s in pp.get("pose", [])]
-    if achieved.ndim != 1 or achieved.shape != predicted.shape or len(labels) != achieved.size:
-        raise PkmcalError(
-            f"calibration validation.per_point: {len(labels)} poses, {achieved.size} achieved_mm and "
-            f"{predicted.size} predicted_mm values do not match"
-        )
-    return (labels, achieved, predicted) if achieved.size else None
+    return list(pp.poses), pp.achieved_mm, pp.predicted_mm
 
 
 #: Quantiles of ``|e| / sqrt(E|e|^2)`` for an isotropic 3-D Gaussian error ``e``: chi(3) / sqrt(3).
 _CHI3_BAND = tuple(float(scipy.stats.chi.ppf(p, 3) / math.sqrt(3)) for p in (0.025, 0.975))
 
 
-def _validation_figure(val: Mapping[str, Any]) -> Figure | None:
+def _validation_figure(val: ValidationScores) -> Figure:
     """Achieved against predicted error of each held-out point, or the summary figures as bars."""
     points = _validation_points(val)
     if points is not None:
@@ -565,11 +506,7 @@ def _validation_figure(val: Mapping[str, Any]) -> Figure | None:
                     f"pose {labels[k]}", (predicted[k], achieved[k]), fontsize=9, xytext=(12, -4 - 12 * j),
                     textcoords="offset points", arrowprops={"arrowstyle": "-", "color": "0.5", "lw": 0.6},
                 )  # fmt: skip
-        ratio = val.get("ratio")
-        if isinstance(ratio, int | float):
-            ax.set_title(f"Validation on held-out poses: RMS achieved / predicted = {ratio:.3g}")
-        else:
-            ax.set_title("Validation on held-out poses")
+        ax.set_title(f"Validation on held-out poses: RMS achieved / predicted = {val.ratio:.3g}")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlim(lo, hi)
@@ -590,9 +527,7 @@ def _validation_figure(val: Mapping[str, Any]) -> Figure | None:
         ("predicted_rms_mm", "predicted RMS", "0.45"),
         ("floor_rms_mm", "model uncertainty (floor) RMS", "0.7"),
     )
-    bars = [(label, float(val[k]), c) for k, label, c in keys if isinstance(val.get(k), int | float)]
-    if not bars:
-        return None
+    bars = [(label, float(getattr(val, k)), c) for k, label, c in keys]
     fig = Figure(figsize=(7.0, 2.6), layout="constrained")
     ax = fig.add_subplot()
     y = np.arange(len(bars))[::-1]
@@ -612,13 +547,13 @@ def _validation_figure(val: Mapping[str, Any]) -> Figure | None:
 _CONSISTENT_MAX = 1.5
 
 
-def _tcp_section(cal: Mapping[str, Any]) -> str:
+def _tcp_section(rec: CalibrationRecord) -> str:
     """Figure, table and explanation of the TCP error over the workspace before and after compensation."""
     from pkmcal.identification.calibration import calibration_from_dict
     from pkmcal.studies.rotary_delta import WORKSPACE_REPORT_POSES, calibration_workspace_error
 
     try:
-        calib = calibration_from_dict(dict(cal))
+        calib = calibration_from_dict(write_calibration(rec))
         ws = calibration_workspace_error(calib)
     except PkmcalError as exc:
         return f"<p>Cannot compute the TCP error over the workspace from this file: {_e(exc)}</p>"
@@ -665,19 +600,19 @@ def _tcp_section(cal: Mapping[str, Any]) -> str:
     )
     caveats = []
     inconsistent = []
-    sigma0 = cal.get("sigma0")
-    if isinstance(sigma0, int | float) and math.isfinite(sigma0) and sigma0 > _CONSISTENT_MAX:
+    sigma0 = rec.sigma0
+    if math.isfinite(sigma0) and sigma0 > _CONSISTENT_MAX:
         inconsistent.append(f"σ0 = {sigma0:.3g} (the residuals are {sigma0:.3g} times the stated noise)")
-    val = cal.get("validation") or {}
-    ratio = val.get("ratio") if isinstance(val, Mapping) else None
-    if isinstance(ratio, int | float) and math.isfinite(ratio) and ratio > _CONSISTENT_MAX:
+    scores = rec.validation.scores
+    ratio = scores.ratio if scores is not None else None
+    if ratio is not None and math.isfinite(ratio) and ratio > _CONSISTENT_MAX:
         inconsistent.append(f"held-out poses are predicted {ratio:.3g} times worse than promised")
-    if cal.get("model") == "simplified":
+    if rec.model == "simplified":
         caveats.append(
             "the classical virtual-rod model cannot represent every error of a real Delta: what it cannot "
             "represent remains after compensation and is not in this prediction"
         )
-    if cal.get("method") == "first-order":
+    if rec.method == "first-order":
         caveats.append(
             "first-order identification: its linearisation error adds to this prediction "
             "(the nonlinear method removes it)"
@@ -694,8 +629,8 @@ def _tcp_section(cal: Mapping[str, Any]) -> str:
             "after compensation than shown, possibly by more than these factors; resolve the warnings at the "
             "top first.</div>"
         )
-    fe = cal.get("frame_estimate")
-    if isinstance(fe, Mapping) and fe.get("not_separable"):
+    fe = rec.frame_estimate
+    if fe is not None and fe.not_separable:
         out += (
             '<div class="warning">⚠ The base frame is not fully determined by these data (see the frame '
             "estimate): the identified geometry absorbs part of the tracker frame, so targets given in the "
@@ -709,14 +644,14 @@ def _tcp_section(cal: Mapping[str, Any]) -> str:
     return out
 
 
-def render_report(calibration: Mapping[str, Any], *, title: str | None = None) -> str:
+def render_report(calibration: CalibrationRecord | Mapping[str, Any], *, title: str | None = None) -> str:
     """The HTML report of a calibration, as one self-contained document.
 
     Parameters
     ----------
-    calibration : dict
-        A calibration file as ``pkmcal identify`` writes it (see ``docs/formats.md``); needs at least the
-        keys in :data:`REQUIRED_KEYS`.
+    calibration : CalibrationRecord or dict
+        A calibration record, or a calibration file's parsed JSON as ``pkmcal identify`` writes it (see
+        ``docs/formats.md``), read first by :func:`pkmcal.io.calibration_file.read_calibration`.
     title : str, optional
         Title of the document; by default names the model and the method.
 
@@ -728,42 +663,39 @@ def render_report(calibration: Mapping[str, Any], *, title: str | None = None) -
     Raises
     ------
     PkmcalError
-        If ``calibration`` is not a dict or misses required keys (named in the message).
+        If ``calibration`` is not a record or a dict, or is not a valid calibration file (the key named).
     """
-    _check(calibration)
-    cal = calibration
-    title = title or f"pkmcal calibration report: {cal['model']} model, {cal['method']}"
-    sigma = cal["sigma"]
-    command = cal.get("command")
-    robot_entry = cal.get("robot")
-    robot: Mapping[str, Any] = robot_entry if isinstance(robot_entry, Mapping) else {}
-    header: list[tuple[str, object]] = [_date(cal)]
+    rec = calibration if isinstance(calibration, CalibrationRecord) else read_calibration(calibration)
+    meas, prov = rec.measurement, rec.provenance
+    title = title or f"pkmcal calibration report: {rec.model} model, {rec.method}"
+    robot: Mapping[str, Any] = rec.robot or {}
+    header: list[tuple[str, object]] = [_date(rec)]
     header += [(f"robot {k}", robot.get(k)) for k in ("name", "serial") if robot.get(k)]
     header += [
-        (k.replace("_", " "), cal.get(k)) for k in ("model", "method", "measured", "position_only", "frame")
+        ("model", rec.model),
+        ("method", rec.method),
+        ("measured", meas.measured),
+        ("position only", meas.position_only),
+        ("frame", meas.frame),
+        ("poses / equations", f"{meas.n_poses} poses, {meas.n_equations} equations"),
+        ("sigma (stated noise)", f"{rec.sigma.mm} mm, {rec.sigma.deg} deg"),
+        ("sigma0 (a posteriori)", rec.sigma0),
+        ("measurements", prov.measurements),
+        ("pkmcal version", prov.pkmcal_version),
+        ("command", _Html(f"<code>{_e(shlex.join(prov.command))}</code>") if prov.command else None),
     ]
-    header += [
-        ("poses / equations", f"{cal['n_poses']} poses, {cal['n_equations']} equations"),
-        ("sigma (stated noise)", f"{sigma.get('mm')} mm, {sigma.get('deg')} deg"),
-        ("sigma0 (a posteriori)", cal["sigma0"]),
-        ("measurements", cal.get("measurements")),
-        ("pkmcal version", cal.get("pkmcal_version")),
-        ("command", _Html(f"<code>{_e(shlex.join(command))}</code>") if command else None),
-    ]
-    labels, before, after = _pose_residuals(cal)
-    mm = _pose_mm(cal, len(labels))
-    val = cal.get("validation")
-    if isinstance(val, Mapping):
-        _validation_points(val)  # a broken file fails before any figure is drawn
-    flagged = {str(p["pose"]) for p in (cal.get("outliers") or {}).get("poses", [])}
-    parts = [f"<h1>{_e(title)}</h1>", _verdict(cal)]
-    fe = cal.get("frame_estimate")
-    if fe and fe.get("warning"):
-        parts.append(f'<div class="warning">⚠ frame estimate: {_e(fe["warning"])}</div>')
-    parts += ["<h2>Summary</h2>", _kv(header), "<h2>Robot: nominal geometry</h2>", _robot(cal)]
-    parts += ["<h2>Residuals</h2>", _residual_section(cal["residuals"])]
+    labels = list(rec.pose_labels)
+    pr = rec.pose_residuals
+    before, after = pr.before_sigma, pr.after_sigma
+    flagged = set(rec.flagged_poses)
+    parts = [f"<h1>{_e(title)}</h1>", _verdict(rec)]
+    fe = rec.frame_estimate
+    if fe is not None and fe.warning:
+        parts.append(f'<div class="warning">⚠ frame estimate: {_e(fe.warning)}</div>')
+    parts += ["<h2>Summary</h2>", _kv(header), "<h2>Robot: nominal geometry</h2>", _robot(rec)]
+    parts += ["<h2>Residuals</h2>", _residual_section(rec.residuals)]
     if labels:
-        limit = _threshold_sigma(cal, after)
+        mm = None if pr.before_mm is None or pr.after_mm is None else (pr.before_mm, pr.after_mm)
         if mm is not None:
             parts.append(
                 _img(_pose_mm_figure(labels, mm[0], mm[1], flagged), "position residual of each pose (mm)")
@@ -772,35 +704,34 @@ def render_report(calibration: Mapping[str, Any], *, title: str | None = None) -
             parts.append(
                 '<p class="note">This file has no per-pose residuals in millimetres; in σ units:</p>'
             )
+        limit = rec.outlier_limit_sigma()
         parts.append(_img(_pose_figure(labels, before, after, flagged, limit), "residual of each pose"))
-        parts.append(_img(_histogram_figure(cal, after), "histogram of the pose residuals"))
+        parts.append(_img(_histogram_figure(rec, after), "histogram of the pose residuals"))
         parts.append(_pose_table(labels, before, after, mm, flagged))
     else:
         parts.append("<p>No per-pose residuals in this file.</p>")
     parts += [
         "<h2>Flagged poses</h2>",
-        _outliers(cal),
+        _outliers(rec),
         "<h2>Validation</h2>",
-        _validation(val),
+        _validation(rec.validation),
     ]
-    vfig = _validation_figure(val) if val and val.get("kind") != "none" and "skipped" not in val else None
-    if vfig is not None:
-        if _validation_points(val or {}) is None:
+    scores = rec.validation.scores
+    if scores is not None:
+        if _validation_points(scores) is None:
             parts.append('<p class="note">This file has no per-point validation values: the figure shows '
                          "the summary.</p>")  # fmt: skip
-        parts.append(_img(vfig, "validation: achieved against predicted error"))
-    parts += ["<h2>TCP error over the workspace</h2>", _tcp_section(cal)]
-    parts += ["<h2>Parameters</h2>", _parameter_table(cal["parameters"])]
-    parts += ["<h2>Identifiability</h2>", _identifiability(cal), "<h2>Correlation of the estimates</h2>"]
-    cov = cal["covariance"]
-    names = [str(s) for s in cov.get("parameters", [])]
-    if names:
-        parts.append(
-            _img(_correlation_figure(names, correlation_matrix(cov["matrix"])), "correlation matrix")
-        )
+        parts.append(_img(_validation_figure(scores), "validation: achieved against predicted error"))
+    parts += ["<h2>TCP error over the workspace</h2>", _tcp_section(rec)]
+    parts += ["<h2>Parameters</h2>", _parameter_table(rec.parameters)]
+    parts += ["<h2>Identifiability</h2>", _identifiability(rec), "<h2>Correlation of the estimates</h2>"]
+    cov = rec.covariance
+    if cov.parameters:
+        names = list(cov.parameters)
+        parts.append(_img(_correlation_figure(names, correlation_matrix(cov.matrix)), "correlation matrix"))
     else:
         parts.append("<p>No parameter estimated.</p>")
-    if fe:
+    if fe is not None:
         parts += ["<h2>Frame estimate</h2>", _frame(fe)]
     body = "\n".join(parts)
     return (
@@ -809,13 +740,13 @@ def render_report(calibration: Mapping[str, Any], *, title: str | None = None) -
     )
 
 
-def write_report(calibration: Mapping[str, Any], path: Path) -> None:
+def write_report(calibration: CalibrationRecord | Mapping[str, Any], path: Path) -> None:
     """Render :func:`render_report` of ``calibration`` and write it to ``path`` atomically.
 
     Parameters
     ----------
-    calibration : dict
-        A calibration file as ``pkmcal identify`` writes it.
+    calibration : CalibrationRecord or dict
+        A calibration record, or a calibration file's parsed JSON as ``pkmcal identify`` writes it.
     path : Path
         The HTML file to write (its folder must exist); left untouched if rendering fails.
     """
