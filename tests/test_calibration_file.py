@@ -32,6 +32,7 @@ from pkmcal.io.calibration_file import (
     read_identified_model,
     save_calibration,
     write_calibration,
+    write_part,
 )
 from pkmcal.report import render_report
 
@@ -303,6 +304,21 @@ def test_a_record_built_directly_is_written_as_identify_writes(files: dict[str, 
         verdict=rec.verdict,
     )
     assert write_calibration(rebuilt) == {"format_version": 1, **parsed(files["tracker-registration"])}
+
+
+def test_each_part_writes_its_table_of_the_file(files: dict[str, Path]) -> None:
+    """Files that embed a part (the study's summary.json embeds residuals and nonlinear) get it from the
+    same writer."""
+    data = parsed(files["tracker-joint"])
+    rec = read_calibration(data)
+    assert rec.nonlinear is not None and rec.frame_estimate is not None
+    assert write_part(rec.residuals) == data["residuals"]
+    assert write_part(rec.nonlinear) == data["nonlinear"]
+    assert write_part(rec.frame_estimate) == data["frame_estimate"]
+    assert write_part(rec.validation) == data["validation"]
+    assert write_part(rec.parameters[4]) == data["parameters"][4]
+    with pytest.raises(PkmcalError, match="write_part: no calibration-file form for StatedNoise"):
+        write_part(rec.sigma)
 
 
 def test_validation_outcome_is_an_explicit_field() -> None:

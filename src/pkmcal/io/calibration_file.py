@@ -73,6 +73,7 @@ __all__ = [
     "read_identified_model",
     "save_calibration",
     "write_calibration",
+    "write_part",
 ]
 
 #: The format version this module writes, and the newest it reads.
@@ -645,6 +646,46 @@ def _statistics_dict(s: ResidualStatistics) -> dict[str, Any]:
     return out
 
 
+def _residuals_dict(res: Residuals) -> dict[str, Any]:
+    return {"before": _statistics_dict(res.before), "after": _statistics_dict(res.after)}
+
+
+def _nonlinear_dict(nl: NonlinearFit) -> dict[str, Any]:
+    return {
+        "n_free": nl.n_free,
+        "free": list(nl.free),
+        "held": list(nl.held),
+        "numerical_rank_at_solution": nl.numerical_rank_at_solution,
+        "convergence": None if nl.convergence is None else nl.convergence.as_dict(),
+    }
+
+
+def _pose_residuals_dict(pr: PoseResiduals) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "labels": list(pr.labels),
+        "before_sigma": pr.before_sigma.tolist(),
+        "after_sigma": pr.after_sigma.tolist(),
+    }
+    if pr.before_mm is not None and pr.after_mm is not None:
+        out |= {"before_mm": pr.before_mm.tolist(), "after_mm": pr.after_mm.tolist()}
+    return out
+
+
+def _covariance_dict(cov: CovarianceEstimate) -> dict[str, Any]:
+    return {"parameters": list(cov.parameters), "units": list(cov.units), "matrix": cov.matrix.tolist()}
+
+
+def _outliers_dict(outl: OutlierCheck) -> dict[str, Any]:
+    out: dict[str, Any] = {"mode": outl.mode, "threshold": outl.threshold}
+    if outl.limit_sigma is not None:
+        out["limit_sigma"] = outl.limit_sigma
+    out["poses"] = [
+        {"pose": p.pose, "residual_sigma": p.residual_sigma, "reason": p.reason} for p in outl.poses
+    ]
+    out["used_in_fit"] = outl.used_in_fit
+    return out
+
+
 def _frame_dict(fe: FrameEstimate) -> dict[str, Any]:
     out: dict[str, Any] = {
         "source": fe.source,
@@ -767,57 +808,27 @@ def write_calibration(record: CalibrationRecord) -> dict[str, Any]:
         "condition_number": ident.condition_number,
         "observability_index": ident.observability_index,
     }
-    nl = record.nonlinear
-    if nl is not None:
-        out["nonlinear"] = {
-            "n_free": nl.n_free,
-            "free": list(nl.free),
-            "held": list(nl.held),
-            "numerical_rank_at_solution": nl.numerical_rank_at_solution,
-            "convergence": None if nl.convergence is None else nl.convergence.as_dict(),
-        }
+    if record.nonlinear is not None:
+        out["nonlinear"] = _nonlinear_dict(record.nonlinear)
     if record.frame_estimate is not None:
         out["frame_estimate"] = _frame_dict(record.frame_estimate)
     opts = record.options
-    pr = record.pose_residuals
-    cov = record.covariance
     out |= {
         "fixed": dict(opts.fixed),
         "priors": {n: {"value": p.value, "std": p.std} for n, p in opts.priors.items()},
         "only": None if opts.only is None else list(opts.only),
         "sigma": {"mm": record.sigma.mm, "deg": record.sigma.deg},
         "sigma0": record.sigma0,
-        "residuals": {
-            "before": _statistics_dict(record.residuals.before),
-            "after": _statistics_dict(record.residuals.after),
-        },
-        "pose_residuals": {
-            "labels": list(pr.labels),
-            "before_sigma": pr.before_sigma.tolist(),
-            "after_sigma": pr.after_sigma.tolist(),
-        },
-        "covariance": {
-            "parameters": list(cov.parameters),
-            "units": list(cov.units),
-            "matrix": cov.matrix.tolist(),
-        },
+        "residuals": _residuals_dict(record.residuals),
+        "pose_residuals": _pose_residuals_dict(record.pose_residuals),
+        "covariance": _covariance_dict(record.covariance),
     }
-    if pr.before_mm is not None and pr.after_mm is not None:
-        out["pose_residuals"] |= {"before_mm": pr.before_mm.tolist(), "after_mm": pr.after_mm.tolist()}
     if record.robot is not None:
         out["robot"] = copy.deepcopy(dict(record.robot))
     prov = record.provenance
-    outl = record.outliers
-    outliers: dict[str, Any] = {"mode": outl.mode, "threshold": outl.threshold}
-    if outl.limit_sigma is not None:
-        outliers["limit_sigma"] = outl.limit_sigma
-    outliers["poses"] = [
-        {"pose": p.pose, "residual_sigma": p.residual_sigma, "reason": p.reason} for p in outl.poses
-    ]
-    outliers["used_in_fit"] = outl.used_in_fit
     out |= {
         "measurements": prov.measurements,
-        "outliers": outliers,
+        "outliers": _outliers_dict(record.outliers),
         "validation": _validation_dict(record.validation),
     }
     if record.warnings is not None:
@@ -835,6 +846,43 @@ def write_calibration(record: CalibrationRecord) -> dict[str, Any]:
     for path, value in record.unknown_keys.items():
         _insert(out, path, value)
     return out
+
+
+#: The JSON form of each part of a record, as it is written into the calibration file.
+_PART_WRITERS: dict[type, Callable[[Any], dict[str, Any]]] = {
+    ParameterEstimate: _parameter_dict,
+    ResidualStatistics: _statistics_dict,
+    Residuals: _residuals_dict,
+    NonlinearFit: _nonlinear_dict,
+    PoseResiduals: _pose_residuals_dict,
+    CovarianceEstimate: _covariance_dict,
+    OutlierCheck: _outliers_dict,
+    FrameEstimate: _frame_dict,
+    RegistrationRecord: _registration_dict,
+    ValidationResult: _validation_dict,
+}
+
+
+def write_part(part: object) -> dict[str, Any]:
+    """The JSON form of one part of a record, as the calibration file holds it (for other files that embed
+    it, such as the ``identification`` blocks of ``pkmcal reproduce delta``'s ``summary.json``).
+
+    Parameters
+    ----------
+    part : ParameterEstimate, ResidualStatistics, Residuals, NonlinearFit, PoseResiduals, CovarianceEstimate,
+        OutlierCheck, FrameEstimate, RegistrationRecord or ValidationResult
+
+    Returns
+    -------
+    dict
+        The part's table of the calibration file (``write_part(record.residuals)`` is the file's
+        ``residuals``).
+    """
+    writer = _PART_WRITERS.get(type(part))
+    if writer is None:
+        known = ", ".join(t.__name__ for t in _PART_WRITERS)
+        raise PkmcalError(f"write_part: no calibration-file form for {type(part).__name__} (known: {known})")
+    return writer(part)
 
 
 # ----------------------------------------------------------------------------------------- compensation
