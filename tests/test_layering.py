@@ -66,8 +66,6 @@ ALLOWED_FOR_NOW: frozenset[tuple[str, str]] = frozenset(
         ("pkmcal.identification.calibration", "pkmcal.robots.rotary_delta"),
         ("pkmcal.identification.problem", "pkmcal.robots.rotary_delta"),
         ("pkmcal.identification.workflow", "pkmcal.robots.rotary_delta"),
-        # H2 (cli and io/* generic over kinds).
-        ("pkmcal.cli", "pkmcal.robots.rotary_delta"),
         # The report draws the workspace error map with the rotary Delta's study (a generic module
         # importing a kind through its study); nobody is on it yet.
         ("pkmcal.report", "pkmcal.studies.rotary_delta"),
