@@ -82,7 +82,7 @@ def bench_compensation(g: DeltaGeometry, dk: np.ndarray, rng: np.random.Generato
 def bench_single(g: DeltaGeometry, dk: np.ndarray) -> dict[str, Any]:
     from pkmcal.identification.calibration import Calibration
 
-    cal = Calibration(model="complete", geometry=g, dk=dk)
+    cal = Calibration(model="complete", robot=g, dk=dk)
     x = np.array([[10.0, 20.0, -1000.0]])
     out = {}
     for method in ("approx", "exact"):

@@ -10,6 +10,7 @@ import pytest
 
 import pkmcal.identification.calibration as dc
 import pkmcal.identification.problem as dp
+import pkmcal.simulation as sim
 from pkmcal import Validation, identify
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.linear import analyse_identifiability, identify_linear, triangular_factor
@@ -163,7 +164,7 @@ def test_simulation_by_blocks_equals_one_batch(monkeypatch: pytest.MonkeyPatch) 
     q = dc.workspace_joints(GEOMETRY, 40, rng)
     ref = dc.simulate_measurements(GEOMETRY, dk, q, 0.01, 0.002, np.random.default_rng(7))
     sol = delta.forward_complete(q, GEOMETRY, dk)
-    monkeypatch.setattr(dc, "WORKSPACE_BLOCK", 6)
+    monkeypatch.setattr(sim, "SIMULATION_BLOCK", 6)
     seen: list[float] = []
     got = dc.simulate_measurements(
         GEOMETRY, dk, q, 0.01, 0.002, np.random.default_rng(7), progress=seen.append

@@ -20,7 +20,9 @@ from pkmcal.identification.workflow import Validation, identify
 from pkmcal.io.measurements import Measurements, read_measurements, read_targets
 from pkmcal.io.robot_file import load_robot
 from pkmcal.params import ParameterLayout
+from pkmcal.robots import Robot, RobotModel, get_kind, kinds
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
+from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
 
 __version__ = "0.1.0"
 
@@ -33,17 +35,24 @@ __all__ = [
     "Measurements",
     "ParameterLayout",
     "PkmcalError",
+    "Robot",
+    "RobotModel",
     "Validation",
     "__version__",
     "analyse_identifiability",
     "compensate_approximate",
     "compensate_exact",
+    "get_kind",
     "global_sensitivity",
     "identify",
     "identify_linear",
+    "kinds",
     "load_robot",
     "predicted_pose_error",
+    "random_errors",
     "read_measurements",
     "read_targets",
+    "simulate_measurements",
     "tcp_standard_deviation",
+    "workspace_joints",
 ]

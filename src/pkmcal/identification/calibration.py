@@ -1,14 +1,14 @@
-"""Calibration of the rotary Delta: simulation, identification (complete or classical), compensation.
+"""Calibration of a robot of any kind: the identified robot, its compensation, and its file.
 
 Pure computation (no files): :mod:`pkmcal.cli` reads and writes. A :class:`Calibration` is what
 ``pkmcal identify`` writes and ``pkmcal compensate`` reads; identification itself is in
-:mod:`pkmcal.identification.workflow`.
+:mod:`pkmcal.identification.workflow`, simulation in :mod:`pkmcal.simulation` (re-exported here for old
+callers). Written once against the contract :class:`pkmcal.robots.base.RobotModel`: no kind is imported.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -16,136 +16,78 @@ from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.linear import LinearIdentification
-from pkmcal.io.measurements import Measurements
-from pkmcal.params import FloatArray, ParameterLayout, as_points
-from pkmcal.robots.rotary_delta import classical as delta_simplified
-from pkmcal.robots.rotary_delta import complete as delta
-from pkmcal.robots.rotary_delta import fast as delta_fast
-from pkmcal.robots.rotary_delta.classical import CLASSICAL_LAYOUT, DeltaGeometry
-from pkmcal.robots.rotary_delta.workspace import WORKSPACE_BLOCK
-from pkmcal.robots.rotary_delta.workspace import WORKSPACE_Q_DEG as WORKSPACE_Q_DEG
-from pkmcal.robots.rotary_delta.workspace import workspace_joints as workspace_joints
-from pkmcal.rotations import rotation_matrix, rotation_vector
+from pkmcal.params import FloatArray, ParameterLayout
+from pkmcal.robots import as_model, as_robot, get_kind, kinds
+from pkmcal.robots.base import COMPENSATION_METHODS, CompensationMethod, Robot, RobotModel
+from pkmcal.simulation import random_errors as random_errors
+from pkmcal.simulation import simulate_measurements as simulate_measurements
+from pkmcal.simulation import workspace_joints as workspace_joints
 
-Model = Literal["complete", "simplified"]
-MODELS: tuple[Model, ...] = ("complete", "simplified")
+#: A model name of the robot's kind (``"complete"``, ``"simplified"``, ``"classical"``, ...).
+Model = str
+#: The rotary Delta's model names, for old callers; a kind's own are ``pkmcal.robots.get_kind(k).models``.
+MODELS: tuple[str, ...] = ("complete", "simplified")
 
 #: Default measurement noise assumed by identification when none is given.
 DEFAULT_SIGMA_MM = 0.01
 DEFAULT_SIGMA_DEG = 0.002
 
-
-#: The fields of the nominal geometry a calibration belongs to (the tool may change).
-ROBOT_FIELDS = ("base_radius", "arm_length", "rod_length", "platform_radius", "rod_spacing")
-
 Method = Literal["first-order", "nonlinear"]
 METHODS: tuple[Method, ...] = ("first-order", "nonlinear")
-CompensationMethod = Literal["approx", "exact"]
-COMPENSATION_METHODS: tuple[CompensationMethod, ...] = ("approx", "exact")
+
+__all__ = [
+    "COMPENSATION_METHODS",
+    "DEFAULT_SIGMA_DEG",
+    "DEFAULT_SIGMA_MM",
+    "MAX_CALIBRATION_VALUE",
+    "METHODS",
+    "MODELS",
+    "Calibration",
+    "CompensationMethod",
+    "Method",
+    "Model",
+    "calibration_from_dict",
+    "layout_of",
+    "random_errors",
+    "simulate_measurements",
+    "workspace_joints",
+]
 
 
-def layout_of(model: Model) -> ParameterLayout:
-    """Parameter layout of ``model``: the 51 complete errors or the 33 classical ones."""
-    if model == "complete":
-        return delta.COMPLETE_LAYOUT
-    if model == "simplified":
-        return CLASSICAL_LAYOUT
-    raise PkmcalError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
+def layout_of(model: str, kind: str = "delta") -> ParameterLayout:
+    """Parameter layout of the error model ``model`` of ``kind`` (the rotary Delta by default, for old
+    callers: its 51 complete errors or its 33 classical ones)."""
+    k = get_kind(kind)
+    if model not in k.models:
+        raise PkmcalError(f"model must be one of {', '.join(k.models)}, got {model!r}")
+    return k.models[model].layout
 
 
-def random_errors(
-    layout: ParameterLayout, sigma_mm: float, sigma_deg: float, rng: np.random.Generator
-) -> FloatArray:
-    """Gaussian errors: ``sigma_mm`` for lengths, ``sigma_deg`` (degrees) for angles; shape (n,) (mm, rad)."""
-    if sigma_mm < 0 or sigma_deg < 0:
-        raise PkmcalError(f"error sizes must be >= 0, got {sigma_mm} mm and {sigma_deg} deg")
-    scale = np.where(np.array(layout.units) == "rad", np.radians(sigma_deg), sigma_mm)
-    return rng.standard_normal(layout.size) * scale
+def _geometry_table(robot: Robot) -> dict[str, Any]:
+    """The robot's nominal geometry as its kind writes it (the ``[geometry]`` table without the tool)."""
+    return dict(get_kind(robot.kind).write_geometry(robot.geometry))
 
 
-def simulate_measurements(
-    geometry: DeltaGeometry,
-    dk: ArrayLike,
-    q: FloatArray,
-    noise_mm: float,
-    noise_deg: float,
-    rng: np.random.Generator,
-    *,
-    position_only: bool = False,
-    targets: tuple[str, ...] | None = None,
-    tracker_from_base: tuple[FloatArray, FloatArray] | None = None,
-    progress: Callable[[float], None] | None = None,
-) -> Measurements:
-    """Measurements of the real robot ``geometry + dk`` (complete model) at joints ``q``, with noise.
+def _value_text(v: object) -> str:
+    if isinstance(v, int | float) and not isinstance(v, bool):
+        return f"{v:g} mm"
+    return repr(v)
 
-    Position noise is isotropic Gaussian (``noise_mm`` per axis); the orientation noise is a Gaussian
-    rotation vector (``noise_deg`` per axis) applied on the left of the true plate rotation.
 
-    Parameters
-    ----------
-    targets : tuple of str, optional
-        Measure these plate targets of ``geometry`` (one row per pose and target) instead of the TCP and
-        the orientation.
-    tracker_from_base : (R, t), optional
-        Express the measurements in a tracker frame: ``p_tracker = R p_base + t``, orientations
-        ``R R_plate``.
-    progress : callable, optional
-        Called with the fraction of the poses solved so far, in [0, 1] (the forward model is solved by
-        blocks of :data:`WORKSPACE_BLOCK` poses).
+def robot_differences(calibrated: Robot, other: Robot) -> list[str]:
+    """What differs between the nominal robot of a calibration and ``other`` (the tool may differ).
+
+    Compares the kinds, then the kind's ``[geometry]`` table (lengths in mm), key by key; the tool, the
+    plate targets, the name and the joint limits are not the nominal geometry.
     """
-    if noise_mm < 0 or noise_deg < 0:
-        raise PkmcalError(f"noise must be >= 0, got {noise_mm} mm and {noise_deg} deg")
-    Rt, tt = (np.eye(3), np.zeros(3)) if tracker_from_base is None else tracker_from_base
-    n = q.shape[0]
-    if targets is not None:
-        g0 = replace(geometry, tcp=(0.0, 0.0, 0.0))
-        tcp, R = _forward_blocks(q, g0, dk, progress)
-        tools = np.array([geometry.target(t) for t in targets])
-        pts = tcp[:, None, :] + np.einsum("nij,tj->nti", R, tools)
-        pts = pts.reshape(-1, 3) @ Rt.T + tt
-        pts = pts + rng.standard_normal(pts.shape) * noise_mm
-        return Measurements(
-            q=q.copy(),
-            position=None,
-            rotvec=None,
-            source="simulation",
-            target_pose=np.repeat(np.arange(n), len(targets)),
-            target_names=tuple(targets) * n,
-            target_position=pts,
-        )
-    tcp, R = _forward_blocks(q, geometry, dk, progress)
-    pos = tcp @ Rt.T + tt + rng.standard_normal(tcp.shape) * noise_mm
-    rot = None
-    if not position_only:
-        noise = rotation_matrix(rng.standard_normal(tcp.shape) * np.radians(noise_deg))
-        rot = rotation_vector(noise @ Rt @ R)
-    return Measurements(q=q.copy(), position=pos, rotvec=rot, source="simulation")
-
-
-def _forward_blocks(
-    q: FloatArray, geometry: DeltaGeometry, dk: ArrayLike, progress: Callable[[float], None] | None
-) -> tuple[FloatArray, FloatArray]:
-    """TCP positions (N, 3) and plate rotations (N, 3, 3) of the complete model, by blocks of poses.
-
-    Each pose's Newton iterations are its own, so the blocks give the same numbers as one batch.
-    """
-    n = q.shape[0]
-    if n == 0:
-        sol = delta.forward_complete(q, geometry, dk)
-        return sol.tcp, sol.R
-    tcp = np.empty((n, 3))
-    R = np.empty((n, 3, 3))
-    for a in range(0, n, WORKSPACE_BLOCK):
-        b = min(n, a + WORKSPACE_BLOCK)
-        try:
-            sol = delta.forward_complete(q[a:b], geometry, dk)
-        except PkmcalError:
-            delta.forward_complete(q, geometry, dk)  # names the pose among all of them
-            raise
-        tcp[a:b], R[a:b] = sol.tcp, sol.R
-        if progress is not None:
-            progress(b / n)
-    return tcp, R
+    if other.kind != calibrated.kind:
+        return [f"kind {calibrated.kind!r} in the calibration, {other.kind!r} in the robot file"]
+    a, b = _geometry_table(calibrated), _geometry_table(other)
+    return [
+        f"{key} {_value_text(a.get(key))} in the calibration, {_value_text(b.get(key))} in the robot file"
+        for key in dict.fromkeys([*a, *b])
+        if a.get(key) != b.get(key)
+    ]
 
 
 @dataclass(frozen=True)
@@ -154,37 +96,53 @@ class Calibration:
 
     Attributes
     ----------
-    model : {"complete", "simplified"}
-        Complete 51-error model or classical 33-error virtual-rod model.
-    geometry : DeltaGeometry
-        Nominal geometry (and tool) the errors refer to.
+    model : str
+        The kind's error model, canonical name (the rotary Delta: ``"complete"`` 51 errors or
+        ``"simplified"``, the classical 33-error virtual-rod model; an alias given is stored resolved).
+    robot : Robot
+        Nominal robot (geometry, tool, targets, limits) the errors refer to. A
+        :class:`~pkmcal.robots.base.RobotModel` or a kind's geometry that carries its tool (a
+        ``DeltaGeometry``) is accepted and stored as its :class:`~pkmcal.robots.base.Robot`.
     dk : ndarray, shape (n,)
-        Identified errors in the layout of ``model`` (mm, rad): base values in place, zero elsewhere.
+        Identified errors in the layout of ``model`` (internal units: mm, rad, 1): base values in place,
+        zero elsewhere.
     identification : LinearIdentification or None
         The full result (``None`` for a calibration read back from a file).
     info : dict
-        JSON-ready description (see :meth:`to_dict`).
+        JSON-ready description (the calibration file, see ``docs/formats.md``).
     """
 
     model: Model
-    geometry: DeltaGeometry
+    robot: Robot
     dk: FloatArray
     identification: LinearIdentification | None = field(default=None, repr=False)
     info: dict[str, Any] = field(default_factory=dict, repr=False)
+    #: The error model bound to ``robot`` (set from ``robot`` and ``model``).
+    robot_model: RobotModel = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        robot = as_robot(self.robot)
+        name = get_kind(robot.kind).model_name(self.model)
+        bound = as_model(robot, name)
+        object.__setattr__(self, "robot", robot)
+        object.__setattr__(self, "model", name)
+        object.__setattr__(self, "robot_model", bound)
+        object.__setattr__(self, "dk", bound.layout.error_vector(self.dk, "identified errors dk"))
 
     @property
     def layout(self) -> ParameterLayout:
         """Layout of ``dk``."""
-        return layout_of(self.model)
+        return self.robot_model.layout
 
-    def check_robot(self, geometry: DeltaGeometry) -> None:
-        """Raise unless ``geometry`` is the robot of this calibration (any tool), naming what differs."""
-        differ = [
-            f"{name} {getattr(self.geometry, name):g} mm in the calibration, {getattr(geometry, name):g} mm "
-            "in the robot file"
-            for name in ROBOT_FIELDS
-            if getattr(geometry, name) != getattr(self.geometry, name)
-        ]
+    @property
+    def geometry(self) -> Any:
+        """The kind's geometry object of the robot (with its tool), for old callers."""
+        return self.robot_model.geometry
+
+    def check_robot(self, robot: object) -> None:
+        """Raise unless ``robot`` (a Robot, a model or a kind's geometry) is the robot of this calibration
+        (any tool), naming what differs."""
+        differ = robot_differences(self.robot, as_robot(robot))
         if differ:
             raise PkmcalError(
                 "the robot's nominal geometry differs from the one the calibration was identified for: "
@@ -206,7 +164,7 @@ class Calibration:
     def compensate(
         self,
         targets: ArrayLike,
-        geometry: DeltaGeometry | None = None,
+        robot: object | None = None,
         *,
         method: CompensationMethod = "exact",
         accept_frame_shift: bool = False,
@@ -215,59 +173,63 @@ class Calibration:
 
         Parameters
         ----------
-        targets : array_like, shape (N, 3)
-            TCP targets (mm), base frame, for the tool of ``geometry``.
-        geometry : DeltaGeometry, optional
-            The robot as it is now: same nominal geometry as at identification, any tool. A tool change
-            needs no new calibration. Defaults to the geometry at identification.
+        targets : array_like, shape (N, n_op)
+            TCP targets (mm), base frame, for the tool of ``robot`` (``n_op`` = 3 for the Deltas).
+        robot : Robot, RobotModel or a kind's geometry, optional
+            The robot as it is now: same nominal geometry as at identification, any tool (and its joint
+            limits). A tool change needs no new calibration. Defaults to the robot at identification.
         method : {"exact", "approx"}
-            Complete model only. ``"exact"`` (default): Newton on the complete equations of the identified
-            robot, from the approximation. ``"approx"``: the paper's approximated ``IPR_C`` (eqs. 29-33).
-            The classical model is compensated by its own closed-form ``IPR_S``, which is exact for it.
+            ``"exact"`` (default): the exact inverse of the identified robot (Newton on its complete
+            equations, from the approximation). ``"approx"``: the paper's approximated ``IPR_C`` (eqs.
+            29-33). A classical virtual-rod model is compensated by its own closed-form inverse, exact for
+            it, either way. The kind's model does it (:meth:`~pkmcal.robots.base.RobotModel.compensate`:
+            the rotary Delta's fast path).
         accept_frame_shift : bool
             Compensate even when the calibration's base frame is not the robot's (tracker frame
             estimated without a registration: see :meth:`check_frame`).
 
         Returns
         -------
-        q : ndarray, shape (N, 3)
-            Joint values (rad).
+        q : ndarray, shape (N, n_q)
+            Joint values in the kind's internal units (rad or mm).
 
         Raises
         ------
         PkmcalError
-            Another robot, a base frame not determined (unless accepted), a target out of reach, above
-            the base, at a singular pose, or needing joints outside the robot's joint limits.
+            Another robot, a base frame not determined (unless accepted), a target out of reach (for the
+            rotary Delta: above the base), at a singular pose, or needing joints outside the robot's joint
+            limits.
         """
         if method not in COMPENSATION_METHODS:
             raise PkmcalError(f"method must be one of {', '.join(COMPENSATION_METHODS)}, got {method!r}")
-        g = self.geometry if geometry is None else geometry
-        self.check_robot(g)
+        now = self.robot if robot is None else as_robot(robot)
+        self.check_robot(now)
         if not accept_frame_shift:
             self.check_frame()
         x = np.asarray(targets, dtype=float)
-        if x.ndim != 2 or x.shape[1] != 3:
-            raise PkmcalError(f"targets must have shape (N, 3), got {x.shape}")
-        if self.model == "complete":
-            # The Delta-specific fast path (closed form / compiled); the generic
-            # pkmcal.compensation functions are its reference in the tests.
-            if method == "approx":
-                return delta_fast.compensate_approximate(x, g, self.dk)
-            return delta_fast.compensate_exact(x, g, self.dk)
-        x = as_points(x, "TCP targets")
-        delta_fast.check_targets(x, g, "compensation")
-        q = delta_simplified.inverse_simplified(x, g, self.dk)
-        delta_fast.check_joint_limits(q, x, g, "compensation")
-        return q
+        n_op = len(self.robot_model.operational_rows)
+        if x.ndim != 2 or x.shape[1] != n_op:
+            raise PkmcalError(f"targets must have shape (N, {n_op}), got {x.shape}")
+        return self.robot_model.with_robot(now).compensate(x, self.dk, method)
 
 
-#: Largest error value (mm or deg) a calibration file may hold: beyond it the file is damaged, not a robot.
+#: Largest error value (display units) a calibration file may hold: beyond it the file is damaged.
 MAX_CALIBRATION_VALUE = 1e6
+
+
+def _model_names() -> list[str]:
+    """Every registered kind's model names (canonical), in registration order."""
+    return list(dict.fromkeys(m for k in kinds() for m in get_kind(k).models))
 
 
 def calibration_from_dict(data: dict[str, Any], source: str = "calibration") -> Calibration:
     """Read back a calibration file written by ``pkmcal identify``
-    (``pkmcal.identification.workflow.identify``)."""
+    (``pkmcal.identification.workflow.identify``), for any kind.
+
+    The ``robot`` table is read by :func:`pkmcal.io.robot_file.robot_from_dict`; ``model`` must be one of
+    its kind's models (canonical name) and ``parameters`` must hold each of its errors once, in its
+    display unit.
+    """
     from pkmcal.io.robot_file import robot_from_dict
 
     try:
@@ -278,10 +240,16 @@ def calibration_from_dict(data: dict[str, Any], source: str = "calibration") -> 
         raise PkmcalError(
             f"{source}: missing key {exc.args[0]!r} (is this a pkmcal calibration file?)"
         ) from None
-    if not isinstance(model, str) or model not in MODELS:
-        raise PkmcalError(f"{source}: model must be one of {', '.join(MODELS)}, got {model!r}")
-    layout = layout_of(model)
-    robot = robot_from_dict(robot_table, source=f"{source} (robot)")
+    known = _model_names()
+    if not isinstance(model, str) or model not in known:
+        raise PkmcalError(f"{source}: model must be one of {', '.join(known)}, got {model!r}")
+    robot = as_robot(robot_from_dict(robot_table, source=f"{source} (robot)"))
+    kind = get_kind(robot.kind)
+    if model not in kind.models:
+        raise PkmcalError(
+            f"{source}: model must be one of {', '.join(kind.models)} for a {kind.name} robot, got {model!r}"
+        )
+    layout = kind.models[model].layout
     if not isinstance(plist, list):
         raise PkmcalError(f"{source}: 'parameters' must be a list")
     values: dict[str, float] = {}
@@ -313,4 +281,4 @@ def calibration_from_dict(data: dict[str, Any], source: str = "calibration") -> 
     if missing:
         raise PkmcalError(f"{source}: parameters missing: {', '.join(missing)}")
     dk = layout.from_display(np.array([values[n] for n in layout.names]))
-    return Calibration(model=model, geometry=robot, dk=dk, identification=None, info=data)
+    return Calibration(model=model, robot=robot, dk=dk, identification=None, info=data)

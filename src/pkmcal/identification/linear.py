@@ -31,8 +31,9 @@ DEFAULT_RANK_TOL = 1e-8
 #: this tolerance would have a standard deviation a million times that of its column alone.
 LINEAR_RANK_TOL = 1e-6
 #: Largest standard deviation (internal units) of an identified parameter: a parameter the data determine
-#: worse than this (given the others) is reported as poorly determined and left out of the base.
-DEFAULT_MAX_STD = {"mm": 1.0, "rad": float(np.radians(0.1))}
+#: worse than this (given the others) is reported as poorly determined and left out of the base. Lengths
+#: (mm), angles (rad) and dimensionless errors (unit "1": a linear axis's step-distance error).
+DEFAULT_MAX_STD = {"mm": 1.0, "rad": float(np.radians(0.1)), "1": 1e-3}
 
 
 @dataclass(frozen=True)

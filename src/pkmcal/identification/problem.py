@@ -1,22 +1,25 @@
-"""The identification problem of a Delta built from measurements: rows, residuals and Jacobians.
+"""The identification problem of a robot built from measurements: rows, residuals and Jacobians.
 
+Written once against the contract :class:`pkmcal.robots.base.RobotModel`, for every kind and error model.
 Observations are *points* (the TCP of the robot file's tool, or named targets on the plate) and, where
-measured, *plate orientations*. Each point gives three rows, each orientation three. Points and
-orientations may be in the base frame or in the measuring instrument's (tracker's) frame; then six frame
-parameters (the base-from-tracker rigid transform, as a small rotation and a translation about an initial
-estimate) may be identified with the geometry. Prior knowledge enters as pseudo-measurements (one row per
-prior), fixed parameters and subsets by the choice of free columns.
+measured and predicted by the model, *plate orientations*. Each point gives three rows, each orientation
+three. Points and orientations may be in the base frame or in the measuring instrument's (tracker's)
+frame; then six frame parameters (the base-from-tracker rigid transform, as a small rotation and a
+translation about an initial estimate) may be identified with the geometry. Prior knowledge enters as
+pseudo-measurements (one row per prior), fixed parameters and subsets by the choice of free columns.
 
-The parameter vector is the model's errors (51 complete or 33 classical) followed, for ``frame="tracker"``
-with the frame estimated, by :data:`FRAME_LAYOUT`. Convention of the whole module: ``residual(theta)`` is
-measured minus predicted (mm, rad), ``jacobian(theta)`` is the derivative of the *predicted* side, so the
-residual's Jacobian is ``-jacobian``.
+The parameter vector is the model's errors (its :attr:`~pkmcal.robots.base.RobotModel.layout`: 51
+complete or 33 classical errors for the rotary Delta, 54 or 12 for the linear one) followed, for
+``frame="tracker"`` with the frame estimated, by :data:`FRAME_LAYOUT`. Convention of the whole module:
+``residual(theta)`` is measured minus predicted (mm, rad), ``jacobian(theta)`` is the derivative of the
+*predicted* side, so the residual's Jacobian is ``-jacobian``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-from typing import Literal
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -24,12 +27,15 @@ from numpy.typing import ArrayLike
 from pkmcal.errors import PkmcalError
 from pkmcal.io.measurements import Measurements
 from pkmcal.params import FloatArray, ParameterLayout
-from pkmcal.robots.rotary_delta import classical as delta_simplified
-from pkmcal.robots.rotary_delta import complete as delta
-from pkmcal.robots.rotary_delta.classical import CLASSICAL_LAYOUT, DeltaGeometry
+from pkmcal.robots import as_model, as_robot, get_kind
+from pkmcal.robots.base import Pose, Robot, RobotModel
 from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector, skew
 
-Model = Literal["complete", "simplified"]
+#: A model name of the robot's kind (``"complete"``, ``"simplified"``, ``"classical"``, ...).
+Model = str
+
+#: Rows of a pose ``X`` that are the plate's rotation vector.
+ROTATION_ROWS = (3, 4, 5)
 
 #: Poses per block when the Jacobian is assembled (bounds the intermediate per-pose sensitivities).
 CHUNK_POSES = 8192
@@ -105,17 +111,23 @@ class Prior:
 
 
 @dataclass(frozen=True)
-class DeltaProblem:
-    """Rows, residuals and Jacobians of one identification.
+class Problem:
+    """Rows, residuals and Jacobians of one identification, for any kind and error model.
 
     Attributes
     ----------
-    geometry : DeltaGeometry
-        Nominal geometry, tool and targets.
+    robot : Robot
+        Nominal geometry, tool and plate targets. A :class:`~pkmcal.robots.base.RobotModel` or a kind's
+        geometry that carries its tool (the rotary Delta's ``DeltaGeometry``) is accepted and stored as
+        its :class:`~pkmcal.robots.base.Robot` (:func:`pkmcal.robots.as_robot`).
     measurements : Measurements
-    model : {"complete", "simplified"}
+        Joints in the kind's internal units (rad or mm).
+    model : str
+        The kind's error model (an alias is stored as its canonical name: ``"classical"`` becomes the
+        rotary Delta's ``"simplified"``).
     use_orientation : bool
-        Whether measured orientations are used (complete model only).
+        Whether measured orientations are used; only for a model that predicts the plate's rotation
+        (all of :data:`ROTATION_ROWS` in its ``pose_rows``).
     frame : RigidTransform or None
         Initial base-from-tracker transform for tracker-frame data; ``None`` for base-frame data.
     estimate_frame : bool
@@ -124,9 +136,17 @@ class DeltaProblem:
         Measurement noise.
     priors : dict
         ``{parameter index: Prior}``.
+
+    Notes
+    -----
+    The predictions are those of the model bound to the robot with the tool at the plate origin
+    (:attr:`robot_model`): a measured point ``p`` (the tool or a target, plate frame) is at
+    ``O_p + R p``. The forward solution at the last errors is kept and handed to the model's
+    :meth:`~pkmcal.robots.base.RobotModel.sensitivity` (``pose=``): a least-squares fit asks for the
+    Jacobian at the parameters whose residual it has just evaluated.
     """
 
-    geometry: DeltaGeometry
+    robot: Robot
     measurements: Measurements
     model: Model
     use_orientation: bool
@@ -135,16 +155,39 @@ class DeltaProblem:
     sigma_mm: float
     sigma_rad: float
     priors: dict[int, Prior] = field(default_factory=dict)
-    #: The last forward solution of the complete model, keyed by the errors it was solved at: the
-    #: least-squares fit asks for the Jacobian at the parameters whose residual it has just evaluated.
-    _forward_cache: dict[bytes, delta.DeltaPose] = field(
-        default_factory=dict, init=False, repr=False, compare=False
-    )
+    #: The model bound to the robot with the tool at the plate origin (set from ``robot`` and ``model``).
+    robot_model: RobotModel = field(init=False, repr=False, compare=False)
+    #: The last forward solution, keyed by the errors it was solved at.
+    _forward_cache: dict[bytes, Pose] = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        robot = as_robot(self.robot)
+        kind = get_kind(robot.kind)
+        name = kind.model_name(self.model)
+        bound = as_model(robot, name).with_tool(np.zeros(3))
+        object.__setattr__(self, "robot", robot)
+        object.__setattr__(self, "model", name)
+        object.__setattr__(self, "robot_model", bound)
+        if self.use_orientation and not self.predicts_orientation:
+            raise PkmcalError(
+                f"the {name} model of the {robot.kind} kind does not predict the plate's orientation: "
+                "identify it from positions only"
+            )
+
+    @property
+    def predicts_orientation(self) -> bool:
+        """Whether the model predicts the plate's rotation (all of :data:`ROTATION_ROWS`)."""
+        return set(ROTATION_ROWS) <= set(self.robot_model.pose_rows)
+
+    @property
+    def _turns(self) -> bool:
+        """Whether the model's plate may turn (any rotation row predicted): points then move with it."""
+        return any(r in self.robot_model.pose_rows for r in ROTATION_ROWS)
 
     @property
     def model_layout(self) -> ParameterLayout:
-        """The robot's error layout (51 or 33)."""
-        return delta.COMPLETE_LAYOUT if self.model == "complete" else CLASSICAL_LAYOUT
+        """The robot's error layout (the model's ``layout``)."""
+        return self.robot_model.layout
 
     @property
     def layout(self) -> ParameterLayout:
@@ -156,16 +199,17 @@ class DeltaProblem:
 
     # ----------------------------------------------------------------------------------------- points
     def point_rows(self) -> tuple[np.ndarray, FloatArray, FloatArray, tuple[str, ...]]:
-        """Measured points: ``(pose index (P,), tool in plate frame (P, 3), measured (P, 3), label (P,))``."""
-        m, g = self.measurements, self.geometry
+        """Measured points: ``(pose index (P,), plate point (P, 3), measured (P, 3), label (P,))``."""
+        m, r = self.measurements, self.robot
         if m.has_targets:
-            assert m.target_pose is not None and m.target_position is not None
-            tools = np.array([g.target(n) for n in m.target_names]).reshape(-1, 3)
-            return m.target_pose, tools, m.target_position, m.target_names
+            if m.target_pose is None or m.target_position is None:
+                raise PkmcalError(f"{m.source}: target measurements without their poses or positions")
+            points = np.array([r.target(n) for n in m.target_names]).reshape(-1, 3)
+            return m.target_pose, points, m.target_position, m.target_names
         if m.position is None:
             raise PkmcalError(f"{m.source}: no positions measured")
         n = m.n_poses
-        return np.arange(n), np.tile(g.tool, (n, 1)), m.position, ("tcp",) * n
+        return np.arange(n), np.tile(r.tool_vector, (n, 1)), m.position, ("tcp",) * n
 
     def rows(self) -> tuple[FloatArray, tuple[str, ...], np.ndarray]:
         """Per row: noise sigma (M,), unit (M,), pose index (M,; -1 for prior rows)."""
@@ -193,33 +237,33 @@ class DeltaProblem:
     def _transform(self, frame: FloatArray) -> RigidTransform | None:
         return None if self.frame is None else self.frame.perturbed(frame)
 
+    def predicted_points(self, sol: Pose, pose: np.ndarray, points: FloatArray) -> FloatArray:
+        """Base-frame positions (P, 3) of plate points ``points`` (P, 3) at the poses ``pose`` of ``sol``."""
+        if not self._turns:
+            out: FloatArray = sol.tcp[pose] + points
+            return out
+        return sol.tcp[pose] + np.einsum("pij,pj->pi", sol.R[pose], points)
+
     def residual(self, theta: ArrayLike) -> FloatArray:
         """Measured minus predicted, stacked: point rows, orientation rows, prior rows; shape (M,)."""
         dk, fr = self._split(theta)
-        pose, tools, measured, _ = self.point_rows()
+        pose, points, measured, _ = self.point_rows()
         T = self._transform(fr)
         meas_base = measured if T is None else T.apply(measured)
-        q = self.measurements.q
-        parts: list[FloatArray] = []
-        if self.model == "simplified":
-            op = delta_simplified.forward_simplified(q, replace(self.geometry, tcp=(0.0, 0.0, 0.0)), dk)
-            parts.append((meas_base - (op[pose] + tools)).ravel())
-        else:
-            sol = self._forward(dk)
-            pred = sol.tcp[pose] + np.einsum("pij,pj->pi", sol.R[pose], tools)
-            parts.append((meas_base - pred).ravel())
-            if self.use_orientation:
-                parts.append(self._orientation_residual(sol.R, T).ravel())
+        sol = self.forward(dk)
+        parts: list[FloatArray] = [(meas_base - self.predicted_points(sol, pose, points)).ravel()]
+        if self.use_orientation:
+            parts.append(self._orientation_residual(sol.R, T).ravel())
         th = self.layout.check_vector(theta, "parameter vector")
         parts.append(np.array([self.priors[j].value - th[j] for j in self.priors]))
         return np.concatenate(parts)
 
-    def _forward(self, dk: FloatArray) -> delta.DeltaPose:
-        """Complete forward solution (tool at the plate origin) at errors ``dk``, reused when repeated."""
+    def forward(self, dk: FloatArray) -> Pose:
+        """The model's forward solution (tool at the plate origin) at errors ``dk``, reused when repeated."""
         key = np.ascontiguousarray(dk, dtype=float).tobytes()
         sol = self._forward_cache.get(key)
         if sol is None:
-            sol = delta.forward_complete(self.measurements.q, replace(self.geometry, tcp=(0.0, 0.0, 0.0)), dk)
+            sol = self.robot_model.forward_pose(self.measurements.q, dk)
             self._forward_cache.clear()
             self._forward_cache[key] = sol
         return sol
@@ -246,29 +290,27 @@ class DeltaProblem:
         result (8 M n bytes) plus a block.
         """
         dk, fr = self._split(theta)
-        pose, tools, measured, _ = self.point_rows()
+        pose, points, measured, _ = self.point_rows()
         q = self.measurements.q
-        g0 = replace(self.geometry, tcp=(0.0, 0.0, 0.0))
         nk = self.model_layout.size
         n = self.layout.size
         n_poses, n_pts = q.shape[0], pose.size
-        n_or = 3 * n_poses if self.use_orientation and self.model == "complete" else 0
+        n_or = 3 * n_poses if self.use_orientation else 0
         out = np.zeros((3 * n_pts + n_or + len(self.priors), n))
         pts = out[: 3 * n_pts].reshape(n_pts, 3, n)
         ori = out[3 * n_pts : 3 * n_pts + n_or].reshape(-1, 3, n)
         T = self._transform(fr)
         r_or = np.empty((n_poses, 3)) if n_or else None
         sequential = bool(np.all(pose == np.arange(n_pts))) if n_pts == n_poses else False
+        sol = self.forward(dk)
         for a in range(0, n_poses, CHUNK_POSES):
             b = min(n_poses, a + CHUNK_POSES)
+            block = sol if (a, b) == (0, n_poses) else _pose_block(sol, a, b, n_poses)
             try:
-                self._jacobian_block(dk, g0, q, a, b, pose, tools, T, pts, ori, r_or, sequential)
+                self._jacobian_block(dk, block, q, a, b, pose, points, T, pts, ori, r_or, sequential)
             except PkmcalError:
                 # Name the pose among all of them, not within the block.
-                if self.model == "simplified":
-                    delta_simplified.forward_simplified(q, g0, dk)
-                else:
-                    delta.constraint_jacobians(q, g0, dk)
+                self.robot_model.sensitivity(q, dk, pose=sol)
                 raise
         if self.estimate_frame:
             out[: 3 * n_pts + n_or, nk:] = self._frame_jacobian(fr, measured, n_poses, r_or)
@@ -279,12 +321,12 @@ class DeltaProblem:
     def _jacobian_block(
         self,
         dk: FloatArray,
-        g0: DeltaGeometry,
+        sol: Pose,
         q: FloatArray,
         a: int,
         b: int,
         pose: np.ndarray,
-        tools: FloatArray,
+        points: FloatArray,
         T: RigidTransform | None,
         pts: FloatArray,
         ori: FloatArray,
@@ -292,36 +334,21 @@ class DeltaProblem:
         sequential: bool,
     ) -> None:
         """Fill the point rows (``pts``, (P, 3, n)), orientation rows (``ori``, (N, 3, n)) and orientation
-        residuals (``r_or``, (N, 3)) of poses ``a:b``."""
+        residuals (``r_or``, (N, 3)) of poses ``a:b``; ``sol`` is the forward solution of those poses."""
         nk = self.model_layout.size
         if sequential:
             mine: np.ndarray | slice = slice(a, b)
-            local = np.arange(b - a)
+            local: np.ndarray | slice = slice(None)
         else:
             mine = np.nonzero((pose >= a) & (pose < b))[0]
             local = pose[mine] - a
-        if self.model == "simplified":
-            S = delta_simplified.sensitivity_classical(q[a:b], g0, dk)
-            pts[mine, :, :nk] = S if sequential else S[local]
-            return
-        known = self._forward_cache.get(np.ascontiguousarray(dk, dtype=float).tobytes())
-        pose_ab = None
-        if known is not None:
-            pose_ab = delta.DeltaPose(
-                tcp=known.tcp[a:b], R=known.R[a:b], q=known.q[a:b], iterations=known.iterations[a:b]
-            )
-        JX, Jk, sol = delta.constraint_jacobians(q[a:b], g0, dk, pose=pose_ab)
-        # J_X passed the forward solution's condition test (in the workspace its condition number is a few
-        # hundred): its inverse times J_kC has the error of a solve (of the order of the condition number
-        # times the rounding), at a fifth of the time.
-        S0 = np.linalg.inv(JX) @ Jk
-        del Jk
-        Rt = np.einsum("pij,pj->pi", sol.R[local], tools[mine])
-        if sequential:
-            block = S0[:, :3, :] - skew(Rt) @ S0[:, 3:, :]
+        S0 = self.robot_model.sensitivity(q[a:b], dk, pose=sol)  # (B, 6, nk), eq. (21)
+        if self._turns:
+            # A plate point p moves with the plate: d(O_p + R p) = dO_p - [R p]x dalpha.
+            Rt = np.einsum("pij,pj->pi", sol.R[local], points[mine])
+            pts[mine, :, :nk] = S0[local, :3, :] - skew(Rt) @ S0[local, 3:, :]
         else:
-            block = S0[local, :3, :] - skew(Rt) @ S0[local, 3:, :]
-        pts[mine, :, :nk] = block
+            pts[mine, :, :nk] = S0[local, :3, :]
         if r_or is not None:
             # r = rotvec(R_meas R^T) and R -> Rot(da) R: dr = -J_r(r)^-1 da, J_r(r) = J_l(r)^T.
             Rm = self._measured_rotation(slice(a, b), T)
@@ -334,7 +361,8 @@ class DeltaProblem:
         self, fr: FloatArray, measured: FloatArray, n_poses: int, r_or: FloatArray | None
     ) -> FloatArray:
         """Minus the derivative of the measured side (transformed to the base) w.r.t. the frame."""
-        assert self.frame is not None
+        if self.frame is None:
+            raise PkmcalError("the frame parameters need an initial base-from-tracker transform")
         T = self.frame.perturbed(fr)
         Jl = left_jacobian(fr[:3])
         v = measured @ T.R.T  # R p, (P, 3)
@@ -347,3 +375,32 @@ class DeltaProblem:
             d_or = np.concatenate([d_w, np.zeros((n_poses, 3, 3))], axis=-1)
             rows.append(-d_or.reshape(-1, 6))
         return np.concatenate(rows, axis=0)
+
+
+#: The former name, kept for old callers.
+DeltaProblem = Problem
+
+
+def _pose_block(sol: Pose, a: int, b: int, n: int) -> Pose:
+    """Poses ``a:b`` of ``sol`` (``n`` poses), its ``extra`` sliced where it holds per-pose arrays.
+
+    ``extra`` is the kind's own record (:class:`~pkmcal.robots.base.Pose`); a dataclass whose array
+    fields have ``n`` rows (the rotary Delta's ``DeltaPose``), or one such array, is sliced the same way;
+    anything else is dropped and the kind solves the block again.
+    """
+    return Pose(tcp=sol.tcp[a:b], R=sol.R[a:b], extra=_slice_extra(sol.extra, a, b, n))
+
+
+def _slice_extra(extra: Any, a: int, b: int, n: int) -> Any:
+    def rows(v: Any) -> bool:
+        return isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n
+
+    if extra is None:
+        return None
+    if rows(extra):
+        return extra[a:b]
+    if dataclasses.is_dataclass(extra) and not isinstance(extra, type):
+        values = {f.name: getattr(extra, f.name) for f in dataclasses.fields(extra) if f.init}
+        if any(rows(v) for v in values.values()):
+            return dataclasses.replace(extra, **{k: v[a:b] for k, v in values.items() if rows(v)})
+    return None

@@ -1,9 +1,11 @@
-"""Identifying a Delta from real measurements: targets, tracker frame, priors, outliers, validation.
+"""Identifying a robot of any kind from real measurements: targets, tracker frame, priors, outliers,
+validation.
 
-Builds a :class:`pkmcal.identification.problem.DeltaProblem`, solves it first order and (by default)
-nonlinearly,
-detects bad poses from the standardised residuals, cross-validates on poses not used for the fit, and
-returns a :class:`pkmcal.identification.calibration.Calibration` whose ``info`` is the calibration file.
+Builds a :class:`pkmcal.identification.problem.Problem` on the kind's error model (the contract
+:class:`pkmcal.robots.base.RobotModel`: no kind is imported here), solves it first order and (by default)
+nonlinearly, detects bad poses from the standardised residuals, cross-validates on poses not used for the
+fit, and returns a :class:`pkmcal.identification.calibration.Calibration` whose ``info`` is the
+calibration file.
 """
 
 from __future__ import annotations
@@ -20,23 +22,30 @@ from pkmcal.identification.calibration import (
     DEFAULT_SIGMA_DEG,
     DEFAULT_SIGMA_MM,
     METHODS,
-    MODELS,
     Calibration,
     Method,
     Model,
 )
 from pkmcal.identification.linear import (
+    DEFAULT_MAX_STD,
     LINEAR_RANK_TOL,
     LinearIdentification,
     analyse_identifiability,
     identify_linear,
 )
 from pkmcal.identification.nonlinear import NonlinearIdentification, identify_nonlinear
-from pkmcal.identification.problem import FRAME_LAYOUT, DeltaProblem, Prior, RigidTransform, fit_rigid
+from pkmcal.identification.problem import (
+    FRAME_LAYOUT,
+    ROTATION_ROWS,
+    Prior,
+    Problem,
+    RigidTransform,
+    fit_rigid,
+)
 from pkmcal.io.measurements import Measurements
 from pkmcal.params import FloatArray, ParameterLayout
-from pkmcal.robots.rotary_delta import complete as delta
-from pkmcal.robots.rotary_delta.classical import CLASSICAL_LAYOUT, DeltaGeometry
+from pkmcal.robots import as_model, as_robot, get_kind
+from pkmcal.robots.base import Robot, RobotModel
 from pkmcal.rotations import rotation_vector
 
 Frame = Literal["base", "tracker"]
@@ -80,7 +89,7 @@ class Validation:
 
 
 def identify(
-    geometry: DeltaGeometry,
+    robot: object,
     measurements: Measurements,
     *,
     model: Model = "complete",
@@ -98,16 +107,23 @@ def identify(
     max_evaluations: int | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> Calibration:
-    """Identify the errors of a Delta from measurements.
+    """Identify the errors of a robot of any registered kind from measurements.
 
     Parameters
     ----------
-    geometry : DeltaGeometry
-        Nominal geometry, the tool that was measured and the plate targets.
+    robot : Robot, RobotModel or a kind's geometry
+        Nominal geometry, the tool that was measured, the plate targets and the joint limits
+        (:func:`pkmcal.robots.as_robot`: a :class:`~pkmcal.robots.base.Robot`, a model's robot, or a
+        ``DeltaGeometry``).
     measurements : Measurements
-        TCP positions (with plate orientations or without), or named target positions.
-    model : {"complete", "simplified"}
-        The 51 complete errors (eq. 20) or the classical 33-error virtual-rod model (positions only).
+        TCP positions (with plate orientations or without), or named target positions; joints in the
+        kind's internal units (rad or mm).
+    model : str
+        One of the kind's error models, or an alias (:attr:`pkmcal.robots.base.Kind.models`). The rotary
+        Delta: ``"complete"``, its 51 errors (eq. 20), or ``"simplified"`` (alias ``"classical"``), the
+        classical 33-error virtual-rod model. The linear Delta: ``"complete"`` (54), ``"classical"`` (12),
+        ``"classical-tilt"`` (18). A model that does not predict the plate's orientation (the classical
+        ones) is identified from positions only.
     method : {"nonlinear", "first-order"}
         The paper's one linear step (eq. 26), or that step followed by the exact model fitted by iterated
         least squares (default).
@@ -121,7 +137,7 @@ def identify(
         Base-from-tracker transform from registration points
         (:func:`pkmcal.identification.problem.fit_rigid`).
     fix : mapping, optional
-        ``{name: value}`` (display units: mm, deg): parameters held at a known value.
+        ``{name: value}`` (display units: mm, deg, 1): parameters held at a known value.
     priors : mapping, optional
         ``{name: (value, std)}`` (display units): pseudo-measurements of parameters.
     only : sequence of str, optional
@@ -140,9 +156,15 @@ def identify(
     Returns
     -------
     Calibration
+        ``model`` is the canonical name; ``info["model"]`` too (``"complete"``/``"simplified"`` for the
+        rotary Delta).
     """
-    if model not in MODELS:
-        raise PkmcalError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
+    r = as_robot(robot)
+    kind = get_kind(r.kind)
+    names = [*kind.models, *kind.aliases]
+    if not isinstance(model, str) or model not in names:
+        raise PkmcalError(f"model must be one of {', '.join(names)} for a {kind.name} robot, got {model!r}")
+    model = kind.model_name(model)
     if method not in METHODS:
         raise PkmcalError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if outliers not in OUTLIER_MODES:
@@ -157,9 +179,8 @@ def identify(
         raise PkmcalError(f"outlier threshold must be > 0, got {outlier_threshold}")
     val = validation or Validation()
     m = measurements
-    if m.has_targets:
-        assert m.target_pose is not None
-        known = {n for n, _ in geometry.targets}
+    if m.has_targets and m.target_pose is not None:
+        known = {n for n, _ in r.targets}
         for k, name in enumerate(m.target_names):
             if name not in known:
                 listed = ", ".join(sorted(known)) or "none"
@@ -168,7 +189,7 @@ def identify(
                     f"robot file's [targets] ({listed})"
                 )
     spec = _Spec(
-        geometry=geometry,
+        robot=r,
         model=model,
         method=method,
         sigma_mm=sigma_mm,
@@ -181,21 +202,21 @@ def identify(
         max_evaluations=max_evaluations,
     )
     _check_names(spec)
-    _check_nominal_assembles(geometry, m)
+    _check_nominal_assembles(r, m)
     stages = _Stages(progress)
     spec = replace(spec, stages=stages)
     try:
         fit_spec = spec.in_span(0.0, _FIT_SHARE)
         fit, flagged, stats = _fit_with_outliers(fit_spec, m, outliers, outlier_threshold)
     except PkmcalError as exc:
-        raise PkmcalError(f"{m.source}: {exc}{_metres_hint(geometry)}") from exc
+        raise PkmcalError(f"{m.source}: {exc}{_metres_hint(r)}") from exc
     if outliers == "robust":
         # Report what the robust fit leaves far out.
         z = _pose_statistics(fit.problem, fit.final.residuals_after)
         flagged = _flag(z, outlier_threshold, _rows_per_pose(fit.problem))
         stats = z
     keep = np.array([k for k in range(m.n_poses) if k not in flagged], dtype=int)
-    info = _info(spec, m, fit, geometry, sigma_mm, sigma_deg)
+    info = _info(spec, m, fit, r, sigma_mm, sigma_deg)
     rpp = _rows_per_pose(fit.problem)
     info["outliers"] = {
         "mode": outliers,
@@ -226,7 +247,7 @@ def identify(
     stages.report(1.0)
     info["verdict"] = verdict(warnings, validated="achieved_rms_mm" in info["validation"])
     dk = fit.theta[: fit.problem.model_layout.size]
-    return Calibration(model=model, geometry=geometry, dk=dk, identification=fit.final, info=info)
+    return Calibration(model=model, robot=r, dk=dk, identification=fit.final, info=info)
 
 
 def _fit_with_outliers(
@@ -257,8 +278,7 @@ def _fit_with_outliers(
 
 def _check_names(spec: _Spec) -> None:
     """Every name given to ``fix``, ``priors`` and ``only`` is a parameter of the model (or the frame)."""
-    lay = delta.COMPLETE_LAYOUT if spec.model == "complete" else CLASSICAL_LAYOUT
-    known = list(lay.names)
+    known = list(spec.robot_model.layout.names)
     if spec.frame == "tracker" and spec.registration is None:
         known += list(FRAME_LAYOUT.names)
     for option, names in (
@@ -274,22 +294,34 @@ def _check_names(spec: _Spec) -> None:
                 )
 
 
-def _check_nominal_assembles(geometry: DeltaGeometry, m: Measurements) -> None:
+def nominal_model(robot: Robot) -> RobotModel:
+    """The kind's default (complete) error model of ``robot`` with the tool at the plate origin: the
+    nominal robot whose points and orientations the sanity checks and the initial frame compare with."""
+    kind = get_kind(robot.kind)
+    return kind.model(robot, next(iter(kind.models))).with_tool(np.zeros(3))
+
+
+def _joint_unit_words(robot: Robot) -> str:
+    """How the measurement files give the kind's joints: ``"degrees"`` or ``"mm"``."""
+    return "degrees" if get_kind(robot.kind).joint_display == "deg" else "mm"
+
+
+def _check_nominal_assembles(robot: Robot, m: Measurements) -> None:
     """The nominal robot of the robot file can be assembled at the measured joints (else the robot file or
     the joints are at fault, not the measured positions)."""
     try:
-        delta.forward_complete(m.q, replace(geometry, tcp=(0.0, 0.0, 0.0)))
+        nominal_model(robot).forward_pose(m.q)
     except PkmcalError as exc:
         raise PkmcalError(
             f"the robot file's nominal geometry cannot be assembled at the joints of {m.source} ({exc}); "
-            "check the robot file's dimensions (mm) and that the joints are in degrees"
-            f"{_metres_hint(geometry)}"
+            f"check the robot file's dimensions (mm) and that the joints are in {_joint_unit_words(robot)}"
+            f"{_metres_hint(robot)}"
         ) from exc
 
 
 @dataclass(frozen=True)
 class _Spec:
-    geometry: DeltaGeometry
+    robot: Robot
     model: Model
     method: Method
     sigma_mm: float
@@ -303,6 +335,14 @@ class _Spec:
     #: Progress of the whole identification, and the span of it the current nonlinear fits report into.
     stages: _Stages | None = field(default=None, compare=False)
     progress: Callable[[float], None] | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "robot", as_robot(self.robot))
+
+    @property
+    def robot_model(self) -> RobotModel:
+        """The error model identified, bound to the robot."""
+        return as_model(self.robot, self.model)
 
     def in_span(self, start: float, stop: float) -> _Spec:
         """This spec with its nonlinear fits reporting into ``[start, stop]`` of the whole progress."""
@@ -334,7 +374,7 @@ _FIT_SHARE = 0.4
 
 @dataclass(frozen=True)
 class _Fit:
-    problem: DeltaProblem
+    problem: Problem
     allowed: tuple[int, ...]
     start: FloatArray
     linear: LinearIdentification
@@ -342,7 +382,7 @@ class _Fit:
     theta: FloatArray
     frame0: RigidTransform | None
 
-    def theta_for(self, other: DeltaProblem) -> FloatArray:
+    def theta_for(self, other: Problem) -> FloatArray:
         """This fit's parameters for another problem on the same robot (another subset of poses)."""
         if other.layout.size != self.theta.size:
             raise PkmcalError("cannot transfer the parameters between problems of different layouts")
@@ -355,19 +395,20 @@ class _Fit:
         return self.theta
 
 
-def _problem(spec: _Spec, m: Measurements) -> tuple[DeltaProblem, tuple[int, ...], FloatArray]:
+def _problem(spec: _Spec, m: Measurements) -> tuple[Problem, tuple[int, ...], FloatArray]:
     """The problem, the free columns and the starting vector (fixed values in place)."""
-    use_orientation = spec.model == "complete" and m.rotvec is not None and not m.has_targets
+    predicts = set(ROTATION_ROWS) <= set(spec.robot_model.pose_rows)
+    use_orientation = predicts and m.rotvec is not None and not m.has_targets
     frame0: RigidTransform | None = None
     estimate = False
     if spec.frame == "tracker":
         if spec.registration is not None:
             frame0 = spec.registration
         else:
-            frame0 = _initial_frame(spec.geometry, m)
+            frame0 = _initial_frame(spec.robot, m)
             estimate = True
-    base = DeltaProblem(
-        geometry=spec.geometry,
+    base = Problem(
+        robot=spec.robot,
         measurements=m,
         model=spec.model,
         use_orientation=use_orientation,
@@ -404,12 +445,17 @@ def _problem(spec: _Spec, m: Measurements) -> tuple[DeltaProblem, tuple[int, ...
     return replace(base, priors=priors), allowed, start
 
 
-def _initial_frame(geometry: DeltaGeometry, m: Measurements) -> RigidTransform:
+def _nominal_problem(robot: Robot, m: Measurements) -> Problem:
+    """A problem on the nominal (default, complete) model of the kind, for the nominal robot's points."""
+    kind = get_kind(robot.kind)
+    return Problem(robot, m, next(iter(kind.models)), False, None, False, 1.0, 1.0)
+
+
+def _initial_frame(robot: Robot, m: Measurements) -> RigidTransform:
     """Rigid fit of the measured points (tracker frame) to the nominal model's points (base frame)."""
-    probe = DeltaProblem(geometry, m, "complete", False, None, False, 1.0, 1.0)
-    pose, tools, measured, _ = probe.point_rows()
-    sol = delta.forward_complete(m.q, replace(geometry, tcp=(0.0, 0.0, 0.0)))
-    nominal = sol.tcp[pose] + np.einsum("pij,pj->pi", sol.R[pose], tools)
+    probe = _nominal_problem(robot, m)
+    pose, points, measured, _ = probe.point_rows()
+    nominal = probe.predicted_points(probe.forward(np.zeros(probe.model_layout.size)), pose, points)
     T, _ = fit_rigid(nominal, measured)
     return T
 
@@ -490,7 +536,7 @@ def _solve(
     return _Fit(problem, allowed, start, final if linear is None else linear, final, embed(p), problem.frame)
 
 
-def _pose_statistics(problem: DeltaProblem, residuals: FloatArray) -> FloatArray:
+def _pose_statistics(problem: Problem, residuals: FloatArray) -> FloatArray:
     """RMS standardised residual of each pose (over its point and orientation rows), shape (N,)."""
     sig, _, owner = problem.rows()
     z = residuals / sig
@@ -500,7 +546,7 @@ def _pose_statistics(problem: DeltaProblem, residuals: FloatArray) -> FloatArray
     return np.sqrt(sums / np.maximum(counts, 1))
 
 
-def _rows_per_pose(problem: DeltaProblem) -> int:
+def _rows_per_pose(problem: Problem) -> int:
     """Typical number of measurement rows per pose (3 per point, 3 for an orientation)."""
     _, _, owner = problem.rows()
     counts = np.bincount(owner[owner >= 0])
@@ -640,7 +686,7 @@ def _residual_block(stats_rms: dict[str, float], stats_max: dict[str, float]) ->
 
 
 def _info(
-    spec: _Spec, m: Measurements, fit: _Fit, geometry: DeltaGeometry, sigma_mm: float, sigma_deg: float
+    spec: _Spec, m: Measurements, fit: _Fit, robot: Robot, sigma_mm: float, sigma_deg: float
 ) -> dict[str, Any]:
     """The calibration file (see ``docs/formats.md``)."""
     from pkmcal.io.robot_file import robot_to_dict
@@ -658,6 +704,10 @@ def _info(
     absorbed = {n: list(c) for n, c in coeffs.items()}
     fixed = {lay.index(n) for n in spec.fix}
     poor = set(lin_iden.poorly_determined)
+    held_reason = (
+        f"identifiable, but the data determine it worse than {_max_std_text(lay)}: held at its "
+        "first-order value"
+    )
     params = []
     for i, name in enumerate(lay.names):
         std = None
@@ -681,10 +731,7 @@ def _info(
             entry["status"] = "identified"
         elif i in base_full or name in poor:
             entry["status"] = "held"
-            entry["reason"] = (
-                "identifiable, but the data determine it worse than 1 mm / 0.1 deg: held at its "
-                "first-order value"
-            )
+            entry["reason"] = held_reason
         else:
             entry["status"] = "absorbed"
             entry["absorbed_into"] = absorbed.get(name, [])
@@ -785,10 +832,16 @@ def _info(
             "units": [lay.display_units[j] for j in est_list],
             "matrix": (final.covariance * np.outer(est_scale, est_scale)).tolist(),
         },
-        "robot": robot_to_dict(geometry),
+        "robot": robot_to_dict(robot),
         "measurements": m.source,
     }
     return out
+
+
+def _max_std_text(lay: ParameterLayout) -> str:
+    """The largest std an identified parameter may have, per unit of ``lay`` (display units)."""
+    text = f"{DEFAULT_MAX_STD['mm']:g} mm / {np.degrees(DEFAULT_MAX_STD['rad']):.2g} deg"
+    return text + (f" / {DEFAULT_MAX_STD['1']:g}" if "1" in lay.units else "")
 
 
 #: Coefficients of an absorbed combination whose contribution (relative to the absorbed column's norm) is
@@ -867,7 +920,7 @@ def _frame_rotation_crb_deg(fit: _Fit) -> list[float]:
     return out
 
 
-def _pose_rms_mm(problem: DeltaProblem, residuals: FloatArray) -> FloatArray:
+def _pose_rms_mm(problem: Problem, residuals: FloatArray) -> FloatArray:
     """Per pose: RMS over its measured points of the norm of the position residual (mm), shape (N,)."""
     pose, _, _, _ = problem.point_rows()
     npts = pose.size
@@ -904,13 +957,14 @@ def _inseparable_frame(fit: _Fit) -> list[str]:
     return out
 
 
-def _nominal_measurements(problem: DeltaProblem) -> Measurements:
+def _nominal_measurements(problem: Problem) -> Measurements:
     """What the nominal robot gives at the measured joints, in the measurements' frame (initial frame)."""
     m = problem.measurements
     T = problem.frame if problem.frame is not None else RigidTransform()
-    pose, tools, _, _ = problem.point_rows()
-    sol = delta.forward_complete(m.q, replace(problem.geometry, tcp=(0.0, 0.0, 0.0)))
-    pts = sol.tcp[pose] + np.einsum("pij,pj->pi", sol.R[pose], tools)
+    probe = _nominal_problem(problem.robot, m)
+    pose, points, _, _ = probe.point_rows()
+    sol = probe.forward(np.zeros(probe.model_layout.size))
+    pts = probe.predicted_points(sol, pose, points)
     tracker = (pts - T.t) @ T.R  # p_tracker = R^T (p_base - t)
     rot = None if m.rotvec is None else rotation_vector(T.R.T @ sol.R)
     if m.has_targets:
@@ -943,9 +997,11 @@ VALIDATION_RANGE = (0.75, 1.3)
 MAX_ERROR_MM = 5.0
 MAX_ERROR_FRACTION = 0.02
 MAX_ERROR_DEG = 1.0
+#: ... and dimensionless errors (a linear axis's step-distance error, unit "1").
+MAX_ERROR_RATIO = 0.01
 #: A robot dimension below this (mm) looks like metres.
 METRES_BELOW_MM = 5.0
-#: Poses whose joints agree to this (rad) are the same pose.
+#: Poses whose joints agree to this (rad or mm, the joints' internal unit) are the same pose.
 SAME_JOINTS_RAD = 1e-9
 #: Poses used to compute the rank well-spread poses give.
 EXPECTED_RANK_POSES = 60
@@ -1031,17 +1087,20 @@ def expected_rank(spec: _Spec, m: Measurements) -> int:
     """Numerical rank of the free columns (the robot's parameters, and the frame's when it is estimated)
     that :data:`EXPECTED_RANK_POSES` well-spread noiseless poses of the nominal robot give, with the same
     measured quantities, model, fixed and chosen parameters (the first-order rank tolerance)."""
-    from pkmcal.identification.calibration import simulate_measurements, workspace_joints
+    from pkmcal.simulation import simulate_measurements
 
-    g = spec.geometry
-    q = workspace_joints(g, EXPECTED_RANK_POSES, np.random.default_rng(0))
-    zero = np.zeros(delta.COMPLETE_LAYOUT.size)
+    r = spec.robot
+    nominal = get_kind(r.kind).model(r, next(iter(get_kind(r.kind).models)))
+    q = nominal.workspace_joints(EXPECTED_RANK_POSES, np.random.default_rng(0))
+    zero = np.zeros(nominal.layout.size)
     rng = np.random.default_rng(0)
     if m.has_targets:
         names = tuple(dict.fromkeys(m.target_names))
-        sim = simulate_measurements(g, zero, q, 0.0, 0.0, rng, targets=names)
+        sim = simulate_measurements(nominal, zero, q, 0.0, 0.0, rng, model=nominal.model, targets=names)
     else:
-        sim = simulate_measurements(g, zero, q, 0.0, 0.0, rng, position_only=m.rotvec is None)
+        sim = simulate_measurements(
+            nominal, zero, q, 0.0, 0.0, rng, model=nominal.model, position_only=m.rotvec is None
+        )
     # The same free columns: the frame is estimated (jointly) or not (base frame, or a registration).
     joint = spec.frame == "tracker" and spec.registration is None
     spread = spec if joint else replace(spec, frame="base", registration=None)
@@ -1071,21 +1130,30 @@ def check_repeated_poses(q: FloatArray, labels: Sequence[str]) -> Warning | None
     )
 
 
-def check_error_sizes(parameters: Sequence[Mapping[str, Any]], geometry: DeltaGeometry) -> Warning | None:
-    """Identified errors larger than a built robot plausibly has."""
-    limit_mm = min(MAX_ERROR_MM, MAX_ERROR_FRACTION * geometry.rod_length)
+def check_error_sizes(parameters: Sequence[Mapping[str, Any]], robot: object) -> Warning | None:
+    """Identified errors larger than a built robot plausibly has: lengths beyond :data:`MAX_ERROR_MM` or
+    :data:`MAX_ERROR_FRACTION` of the robot's characteristic length
+    (:attr:`~pkmcal.robots.base.RobotModel.characteristic_length`, the rods), angles beyond
+    :data:`MAX_ERROR_DEG`, dimensionless errors (unit ``"1"``) beyond :data:`MAX_ERROR_RATIO`.
+
+    ``parameters`` are the calibration file's entries (display units); ``robot`` a Robot, a model or a
+    kind's geometry."""
+    length = as_model(robot).characteristic_length
+    limit_mm = min(MAX_ERROR_MM, MAX_ERROR_FRACTION * length)
+    limits = {"deg": MAX_ERROR_DEG, "1": MAX_ERROR_RATIO}
     big = []
     for p in parameters:
         if p.get("status") in ("absorbed", "excluded"):
             continue
-        limit = MAX_ERROR_DEG if p["unit"] == "deg" else limit_mm
+        limit = limits.get(p["unit"], limit_mm)
         if abs(p["value"]) > limit:
             big.append(f"{p['name']} = {p['value']:.3g} {p['unit']}")
     if not big:
         return None
+    ratio = f" / {MAX_ERROR_RATIO:g}" if any(p["unit"] == "1" for p in parameters) else ""
     return _warning(
         "errors-large",
-        f"identified errors beyond {limit_mm:.3g} mm / {MAX_ERROR_DEG:g} deg: {', '.join(big[:8])}"
+        f"identified errors beyond {limit_mm:.3g} mm / {MAX_ERROR_DEG:g} deg{ratio}: {', '.join(big[:8])}"
         + (f" and {len(big) - 8} more" if len(big) > 8 else "")
         + "; a built robot is rarely that far from its drawing: check the robot file's nominal "
         "dimensions, the units and the frame of the measurements",
@@ -1112,14 +1180,14 @@ def check_orientation_units(spec: _Spec, m: Measurements, fit: _Fit) -> Warning 
     )
 
 
-def check_metres(geometry: DeltaGeometry) -> Warning | None:
-    """A robot file whose dimensions look like metres."""
-    dims = {
-        "base_radius": geometry.base_radius,
-        "arm_length": geometry.arm_length,
-        "rod_length": geometry.rod_length,
-        "platform_radius": geometry.platform_radius,
-    }
+def check_metres(robot: object) -> Warning | None:
+    """A robot file whose dimensions look like metres: a length of its ``[geometry]`` (the kind's table,
+    :attr:`pkmcal.robots.base.Kind.write_geometry`; ``tcp`` aside) below :data:`METRES_BELOW_MM`.
+
+    ``robot``: a Robot, a model or a kind's geometry."""
+    r = as_robot(robot)
+    table = get_kind(r.kind).write_geometry(r.geometry)
+    dims = {k: v for k, v in table.items() if isinstance(v, int | float) and not isinstance(v, bool)}
     small = [f"{k} = {v:g}" for k, v in dims.items() if v < METRES_BELOW_MM]
     if not small:
         return None
@@ -1129,14 +1197,17 @@ def check_metres(geometry: DeltaGeometry) -> Warning | None:
     )
 
 
-def _metres_hint(geometry: DeltaGeometry) -> str:
-    w = check_metres(geometry)
+def _metres_hint(robot: Robot) -> str:
+    w = check_metres(robot)
     return "" if w is None else f" ({w['message']})"
 
 
-def check_joint_limits(q: FloatArray, labels: Sequence[str], geometry: DeltaGeometry) -> Warning | None:
-    """Measured joints outside the robot file's ``[limits]``."""
-    limits = getattr(geometry, "joint_limits", None)
+def check_joint_limits(q: FloatArray, labels: Sequence[str], robot: object) -> Warning | None:
+    """Measured joints (internal units, rad or mm) outside the robot file's ``[limits]``.
+
+    ``robot``: a Robot, a model or a kind's geometry."""
+    r = as_robot(robot)
+    limits = r.joint_limits
     if limits is None:
         return None
     lo = np.array([a for a, _ in limits])
@@ -1150,7 +1221,7 @@ def check_joint_limits(q: FloatArray, labels: Sequence[str], geometry: DeltaGeom
     return _warning(
         "joints-outside-limits",
         f"{bad.size} pose(s) have joints outside the robot file's [limits]: poses {shown}; check the "
-        "joint columns (degrees, sign, order) or the limits",
+        f"joint columns ({_joint_unit_words(r)}, sign, order) or the limits",
     )
 
 
@@ -1185,15 +1256,15 @@ def sanity_warnings(spec: _Spec, m: Measurements, fit: _Fit, info: Mapping[str, 
     final = fit.final
     dof = int(final.residuals_after.size - len(final.identifiability.base))
     found = [
-        check_metres(spec.geometry),
-        check_joint_limits(m.q, m.labels, spec.geometry),
+        check_metres(spec.robot),
+        check_joint_limits(m.q, m.labels, spec.robot),
         check_repeated_poses(m.q, m.labels),
         check_outliers_kept(info["outliers"]),
         check_sigma0(final.sigma0, dof),
         check_orientation_units(spec, m, fit),
         check_validation(info["validation"]),
         check_rank(_numerical_rank(fit), expected_rank(spec, m), len(fit.allowed)),
-        check_error_sizes(info["parameters"], spec.geometry),
+        check_error_sizes(info["parameters"], spec.robot),
         check_frame(info.get("frame_estimate")),
     ]
     return [w for w in found if w is not None]

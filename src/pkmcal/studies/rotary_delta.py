@@ -11,24 +11,18 @@ import numpy as np
 
 from pkmcal.compensation import compensation_accuracy, tcp_standard_deviation
 from pkmcal.errors import PkmcalError
-from pkmcal.identification.calibration import (
-    WORKSPACE_Q_DEG,
-    Calibration,
-    CompensationMethod,
-    Method,
-    Model,
-    random_errors,
-    simulate_measurements,
-    workspace_joints,
-)
+from pkmcal.identification.calibration import Calibration, CompensationMethod, Method, Model
 from pkmcal.identification.nonlinear import NOISELESS_SIGMA
 from pkmcal.identification.registration import registration_tcp_variance
 from pkmcal.identification.workflow import Validation, identify
 from pkmcal.params import FloatArray
+from pkmcal.robots.base import Robot
+from pkmcal.robots.rotary_delta import NAME as ROTARY_DELTA
 from pkmcal.robots.rotary_delta import RotaryDeltaComplete
-from pkmcal.robots.rotary_delta import classical as delta_simplified
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
+from pkmcal.robots.rotary_delta.workspace import WORKSPACE_Q_DEG
+from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
 
 #: Strategies compared, in plotting order. ``improved*``: the paper's method (first-order identification,
 #: approximated compensation); ``nonlinear*``: nonlinear identification and exact compensation.
@@ -274,20 +268,21 @@ class WorkspaceError:
     compensated: bool
 
 
-def _joints_within_limits(geometry: DeltaGeometry, n: int, rng: np.random.Generator) -> FloatArray:
-    """``n`` workspace joints (rad) inside ``geometry.joint_limits`` (all of them when it has none)."""
-    if geometry.joint_limits is None:
-        return workspace_joints(geometry, n, rng)
-    lo, hi = np.array(geometry.joint_limits, dtype=float).T
-    out = np.empty((0, 3))
+def _joints_within_limits(robot: Robot, n: int, rng: np.random.Generator) -> FloatArray:
+    """``n`` workspace joints (internal units) inside ``robot.joint_limits`` (all of them when it has
+    none), from the kind's sampler (:func:`pkmcal.simulation.workspace_joints`)."""
+    if robot.joint_limits is None:
+        return workspace_joints(robot, n, rng)
+    lo, hi = np.array(robot.joint_limits, dtype=float).T
+    out = np.empty((0, lo.size))
     for _ in range(20):
-        q = workspace_joints(geometry, n, rng)
+        q = workspace_joints(robot, n, rng)
         out = np.concatenate([out, q[np.all((q >= lo) & (q <= hi), axis=1)]])[:n]
         if out.shape[0] == n:
             return out
+    sampled = f" (q in {WORKSPACE_Q_DEG} deg)" if robot.kind == ROTARY_DELTA else ""
     raise PkmcalError(
-        f"fewer than {n} of the workspace joints pkmcal samples (q in {WORKSPACE_Q_DEG} deg) are within the "
-        "robot's joint limits"
+        f"fewer than {n} of the workspace joints pkmcal samples{sampled} are within the robot's joint limits"
     )
 
 
@@ -296,8 +291,9 @@ def calibration_workspace_error(
 ) -> WorkspaceError:
     """TCP error over the workspace before and after compensation, from a calibration alone.
 
-    The joints are spread over the workspace as in simulation (:func:`pkmcal.delta_calibration.
-    workspace_joints`, seeded), within the robot's joint limits when it has them, with the robot's tool.
+    The joints are spread over the workspace as in simulation (:func:`pkmcal.simulation.workspace_joints`,
+    seeded), within the robot's joint limits when it has them, with the robot's tool. Any kind: the
+    calibration's own model predicts (:attr:`Calibration.robot_model`).
 
     Parameters
     ----------
@@ -329,16 +325,12 @@ def calibration_workspace_error(
         If the covariance of the file does not match its parameters, the registration's covariance is not
         a 6x6 matrix in rad and mm, or too few workspace joints are within the robot's joint limits.
     """
-    g = calibration.geometry
+    model = calibration.robot_model
     lay = calibration.layout
-    q = _joints_within_limits(g, n_targets, np.random.default_rng(seed))
+    q = _joints_within_limits(calibration.robot, n_targets, np.random.default_rng(seed))
     dk = calibration.dk
-    if calibration.model == "complete":
-        x = delta.forward_complete(q, g).tcp
-        before = np.linalg.norm(delta.forward_complete(q, g, dk).tcp - x, axis=1)
-    else:
-        x = delta_simplified.forward_simplified(q, g)
-        before = np.linalg.norm(delta_simplified.forward_simplified(q, g, dk) - x, axis=1)
+    x = model.forward_pose(q).tcp
+    before = np.linalg.norm(model.forward_pose(q, dk).tcp - x, axis=1)
     cov = calibration.info.get("covariance") or {}
     names = [str(s) for s in cov.get("parameters", [])]
     matrix = np.asarray(cov.get("matrix", []), dtype=float).reshape(len(names), len(names))
@@ -350,18 +342,11 @@ def calibration_workspace_error(
     if not np.all(np.isfinite(C)):
         raise PkmcalError("calibration: the covariance matrix has non-finite values")
     try:
-        q_c = calibration.compensate(x, g)
+        q_c = calibration.compensate(x)
         compensated = True
     except PkmcalError:
         q_c, compensated = q, False
-    after: FloatArray
-    if not idx:
-        after = np.zeros(n_targets)
-    elif calibration.model == "complete":
-        after = tcp_standard_deviation(RotaryDeltaComplete.from_geometry(g), q_c, dk, idx, C)
-    else:
-        S = delta_simplified.sensitivity_classical(q_c, g, dk)[:, :, list(idx)]
-        after = np.sqrt(np.maximum(np.einsum("nij,jk,nik->n", S, C, S), 0.0))
+    after: FloatArray = tcp_standard_deviation(model, q_c, dk, idx, C) if idx else np.zeros(n_targets)
     frame = registration_tcp_variance(calibration.info.get("registration"), x)
     if frame is not None:
         after = np.sqrt(after**2 + frame)
