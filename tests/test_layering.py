@@ -62,10 +62,6 @@ EDGE_LIBRARIES = {
 #: matches every import of the prefix (or below it) by that module. Empty this set as the work lands.
 ALLOWED_FOR_NOW: frozenset[tuple[str, str]] = frozenset(
     {
-        # H1 (identification/* generic over kinds, pkmcal.simulation).
-        ("pkmcal.identification.calibration", "pkmcal.robots.rotary_delta"),
-        ("pkmcal.identification.problem", "pkmcal.robots.rotary_delta"),
-        ("pkmcal.identification.workflow", "pkmcal.robots.rotary_delta"),
         # The report draws the workspace error map with the rotary Delta's study (a generic module
         # importing a kind through its study); nobody is on it yet.
         ("pkmcal.report", "pkmcal.studies.rotary_delta"),

@@ -445,7 +445,6 @@ def predicted(model: RobotModel, meas: Any, dk: FloatArray) -> tuple[FloatArray,
     return pose.tcp, pose.R
 
 
-@pytest.mark.xfail(strict=False, reason="waiting for H1: generic pkmcal.simulation and identify(robot, ...)")
 @pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize(("kind", "name"), CASES)
 def test_simulate_identify_recover(kind: str, name: str, variant: str) -> None:
