@@ -31,7 +31,7 @@ import pytest
 
 from pkmcal import PkmcalError, Validation, identify
 from pkmcal.identification import workflow
-from pkmcal.identification.calibration import Calibration, calibration_from_dict
+from pkmcal.identification.calibration import Calibration, calibration_from_dict, calibration_workspace_error
 from pkmcal.identification.nonlinear import NOISELESS_SIGMA
 from pkmcal.identification.problem import Problem, RigidTransform
 from pkmcal.robots import get_kind
@@ -229,6 +229,21 @@ def test_the_calibration_file_reads_back(exact_calibration: Calibration) -> None
     other = replace(ROBOT, geometry=replace(ROBOT.geometry, rod_length=310.0))
     with pytest.raises(PkmcalError, match="rod_length 300 mm in the calibration, 310 mm in the robot file"):
         back.compensate(x, other)
+
+
+def test_workspace_error_of_a_calibration_file(printer: dict[str, Any]) -> None:
+    cal = identify(ROBOT, printer["noisy"], **NOISY)  # type: ignore[arg-type]
+    ws = calibration_workspace_error(calibration_from_dict(dict(cal.info)), n_targets=60)
+    assert ws.compensated and ws.targets.shape == (60, 3)
+    q = workspace_joints(ROBOT, 60, np.random.default_rng(0))  # the same seeded joints
+    nominal = KIND.model(ROBOT, "complete")
+    np.testing.assert_allclose(ws.targets, nominal.forward_pose(q).tcp, rtol=0, atol=1e-12)
+    true_before = np.linalg.norm(nominal.forward_pose(q, printer["dk"]).tcp - ws.targets, axis=1)
+    # The calibration sees the uncompensated error as it is, to its own accuracy (noise 0.01 mm, 60 poses).
+    assert np.max(np.abs(ws.before_mm - true_before)) < 0.03 < true_before.max()
+    # After compensation the predicted 1-sigma error is the identification's: below the noise of one
+    # measured point (0.01 mm per axis) and above a tenth of it (60 poses for 33 combinations).
+    assert 1e-3 < float(np.median(ws.after_sd_mm)) < 0.0173
 
 
 def test_every_option_works_for_the_linear_delta(printer: dict[str, Any]) -> None:

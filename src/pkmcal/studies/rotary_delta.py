@@ -11,17 +11,16 @@ import numpy as np
 
 from pkmcal.compensation import compensation_accuracy, tcp_standard_deviation
 from pkmcal.errors import PkmcalError
+from pkmcal.identification.calibration import WORKSPACE_REPORT_POSES as WORKSPACE_REPORT_POSES
 from pkmcal.identification.calibration import Calibration, CompensationMethod, Method, Model
+from pkmcal.identification.calibration import WorkspaceError as WorkspaceError
+from pkmcal.identification.calibration import calibration_workspace_error as calibration_workspace_error
 from pkmcal.identification.nonlinear import NOISELESS_SIGMA
-from pkmcal.identification.registration import registration_tcp_variance
 from pkmcal.identification.workflow import Validation, identify
 from pkmcal.params import FloatArray
-from pkmcal.robots.base import Robot
-from pkmcal.robots.rotary_delta import NAME as ROTARY_DELTA
 from pkmcal.robots.rotary_delta import RotaryDeltaComplete
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
-from pkmcal.robots.rotary_delta.workspace import WORKSPACE_Q_DEG
 from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
 
 #: Strategies compared, in plotting order. ``improved*``: the paper's method (first-order identification,
@@ -236,118 +235,3 @@ def study_summary(result: DeltaStudyResult) -> dict[str, object]:
             for h, per in result.errors.items()
         },
     }
-
-
-#: Evaluation targets of :func:`calibration_workspace_error` (seeded: the same for every report).
-WORKSPACE_REPORT_POSES = 400
-
-
-@dataclass(frozen=True)
-class WorkspaceError:
-    """TCP error of a calibrated robot over its workspace, before and after compensation.
-
-    Attributes
-    ----------
-    targets : ndarray, shape (K, 3)
-        TCP targets (mm), base frame: the nominal robot's TCP at joints spread over the workspace.
-    before_mm : ndarray, shape (K,)
-        Distance (mm) between each target and the TCP of the identified robot when it is driven with the
-        nominal joints of the target: the error the calibration removes, as the calibration estimates it.
-    after_sd_mm : ndarray, shape (K,)
-        Predicted 1-sigma TCP error (RMS of the position error norm, mm) after compensation, from the
-        covariance of the estimated parameters at the stated noise (:func:`pkmcal.compensation.
-        tcp_standard_deviation`): what the uncertainty of the identification leaves.
-    compensated : bool
-        Whether ``after_sd_mm`` is evaluated at the compensated joints (``False``: at the nominal joints,
-        because the calibration refused to compensate these targets).
-    """
-
-    targets: FloatArray
-    before_mm: FloatArray
-    after_sd_mm: FloatArray
-    compensated: bool
-
-
-def _joints_within_limits(robot: Robot, n: int, rng: np.random.Generator) -> FloatArray:
-    """``n`` workspace joints (internal units) inside ``robot.joint_limits`` (all of them when it has
-    none), from the kind's sampler (:func:`pkmcal.simulation.workspace_joints`)."""
-    if robot.joint_limits is None:
-        return workspace_joints(robot, n, rng)
-    lo, hi = np.array(robot.joint_limits, dtype=float).T
-    out = np.empty((0, lo.size))
-    for _ in range(20):
-        q = workspace_joints(robot, n, rng)
-        out = np.concatenate([out, q[np.all((q >= lo) & (q <= hi), axis=1)]])[:n]
-        if out.shape[0] == n:
-            return out
-    sampled = f" (q in {WORKSPACE_Q_DEG} deg)" if robot.kind == ROTARY_DELTA else ""
-    raise PkmcalError(
-        f"fewer than {n} of the workspace joints pkmcal samples{sampled} are within the robot's joint limits"
-    )
-
-
-def calibration_workspace_error(
-    calibration: Calibration, n_targets: int = WORKSPACE_REPORT_POSES, seed: int = 0
-) -> WorkspaceError:
-    """TCP error over the workspace before and after compensation, from a calibration alone.
-
-    The joints are spread over the workspace as in simulation (:func:`pkmcal.simulation.workspace_joints`,
-    seeded), within the robot's joint limits when it has them, with the robot's tool. Any kind: the
-    calibration's own model predicts (:attr:`Calibration.robot_model`).
-
-    Parameters
-    ----------
-    The predicted error after compensation (``after_sd_mm``) includes the uncertainty of the estimated
-    robot parameters (``info["covariance"]``, at the compensated joints) and, when the calibration records
-    it, that of the registration that defines its base frame (``info["registration"]["covariance"]``,
-    :func:`pkmcal.identification.registration.registration_tcp_variance`, at the targets): the two are
-    independent and
-    their variances add. It does not include the robot's repeatability, model errors beyond the
-    calibration's model, or the accuracy of the targets. Calibrations written before the registration's
-    covariance was recorded give the robot parameters' term only.
-
-    Parameters
-    ----------
-    calibration : Calibration
-        An identified robot, e.g. read back with
-        :func:`pkmcal.identification.calibration.calibration_from_dict`;
-        its ``info["covariance"]`` (parameters in display units) gives the prediction after compensation.
-    n_targets : int
-    seed : int
-
-    Returns
-    -------
-    WorkspaceError
-
-    Raises
-    ------
-    PkmcalError
-        If the covariance of the file does not match its parameters, the registration's covariance is not
-        a 6x6 matrix in rad and mm, or too few workspace joints are within the robot's joint limits.
-    """
-    model = calibration.robot_model
-    lay = calibration.layout
-    q = _joints_within_limits(calibration.robot, n_targets, np.random.default_rng(seed))
-    dk = calibration.dk
-    x = model.forward_pose(q).tcp
-    before = np.linalg.norm(model.forward_pose(q, dk).tcp - x, axis=1)
-    cov = calibration.info.get("covariance") or {}
-    names = [str(s) for s in cov.get("parameters", [])]
-    matrix = np.asarray(cov.get("matrix", []), dtype=float).reshape(len(names), len(names))
-    # Parameters of the robot only (a tracker frame, if estimated, moves no TCP in the base frame).
-    keep = [k for k, s in enumerate(names) if s in lay.names]
-    idx = tuple(lay.index(names[k]) for k in keep)
-    scale = lay.display_scale()[list(idx)]
-    C = matrix[np.ix_(keep, keep)] / np.outer(scale, scale)
-    if not np.all(np.isfinite(C)):
-        raise PkmcalError("calibration: the covariance matrix has non-finite values")
-    try:
-        q_c = calibration.compensate(x)
-        compensated = True
-    except PkmcalError:
-        q_c, compensated = q, False
-    after: FloatArray = tcp_standard_deviation(model, q_c, dk, idx, C) if idx else np.zeros(n_targets)
-    frame = registration_tcp_variance(calibration.info.get("registration"), x)
-    if frame is not None:
-        after = np.sqrt(after**2 + frame)
-    return WorkspaceError(targets=x, before_mm=before, after_sd_mm=after, compensated=compensated)
