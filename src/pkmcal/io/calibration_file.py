@@ -16,8 +16,9 @@ kept, at any depth, in :attr:`CalibrationRecord.unknown_keys` by their path, and
 ``write_calibration(read_calibration(d)) == d`` for every file the current ``identify`` writes (with
 ``format_version`` added to a file that had none).
 
-Every error names the source (``"calibration"``, or ``"calibration file c.json"``), the key (``parameters[3].
-status``, ``validation.per_point``) and what was expected.
+Every error names the source (``"calibration"``, or ``"calibration file c.json"``), the key
+(``parameters[3].unit``, ``validation.per_point``) and what was expected:
+``calibration file c.json rank: expected a whole number, got the text '42'``.
 """
 
 from __future__ import annotations
