@@ -83,6 +83,10 @@ class _RotaryDelta(RobotModel):
         """Refuse targets at or above the base plane and non-finite ones."""
         fast.check_targets(as_points(x, "TCP targets"), self.geometry, what)
 
+    def check_joints(self, q: FloatArray, x: FloatArray, what: str) -> None:
+        """Refuse joints outside the robot's ``[limits]`` (the fast path's message, in degrees)."""
+        fast.check_joint_limits(q, x, self.geometry, what)
+
 
 class RotaryDeltaComplete(_RotaryDelta):
     """The rotary Delta's 51 complete errors (eq. 20), exact (Newton on the six rod equations)."""
