@@ -4,7 +4,7 @@
 
 Reads the record's attributes; the only computation beyond display statistics (correlations) is the TCP error
 over the workspace before and after compensation
-(:func:`pkmcal.studies.rotary_delta.calibration_workspace_error`),
+(:func:`pkmcal.identification.calibration.calibration_workspace_error`),
 from the identified parameters and their covariance. Figures are drawn with Matplotlib into PNG data URIs and
 the CSS is inline, so the report is one file that refers to nothing outside itself. Every text taken from the
 file is HTML-escaped. Parts added by later versions (the verdict, the warnings, the creation time, per-pose
@@ -549,8 +549,11 @@ _CONSISTENT_MAX = 1.5
 
 def _tcp_section(rec: CalibrationRecord) -> str:
     """Figure, table and explanation of the TCP error over the workspace before and after compensation."""
-    from pkmcal.identification.calibration import calibration_from_dict
-    from pkmcal.studies.rotary_delta import WORKSPACE_REPORT_POSES, calibration_workspace_error
+    from pkmcal.identification.calibration import (
+        WORKSPACE_REPORT_POSES,
+        calibration_from_dict,
+        calibration_workspace_error,
+    )
 
     try:
         calib = calibration_from_dict(write_calibration(rec))
