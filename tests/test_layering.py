@@ -50,7 +50,7 @@ PACKAGE = SRC / "pkmcal"
 LOW = ("pkmcal.errors", "pkmcal.params", "pkmcal.rotations")
 #: Modules of ``pkmcal.robots`` that are not kinds: the contract and the rod-and-plate kinematics the two
 #: Deltas share. Any other ``pkmcal.robots.<name>`` is a kind (so a new kind is covered without an edit).
-ROBOTS_SHARED = ("base", "rodplate")
+ROBOTS_SHARED = ("base", "rodplate", "rodplate_kernels")
 #: Third-party modules of the edges, and the only pkmcal modules that may import them.
 EDGE_LIBRARIES = {
     "matplotlib": ("pkmcal.plots", "pkmcal.report"),
@@ -60,17 +60,7 @@ EDGE_LIBRARIES = {
 
 #: ``(importing module, imported prefix)``: violations that work in progress is removing (issue 10). Each
 #: matches every import of the prefix (or below it) by that module. Empty this set as the work lands.
-ALLOWED_FOR_NOW: frozenset[tuple[str, str]] = frozenset(
-    {
-        # The report draws the workspace error map with the rotary Delta's study (a generic module
-        # importing a kind through its study); nobody is on it yet.
-        ("pkmcal.report", "pkmcal.studies.rotary_delta"),
-        # The shared rod-and-plate solver calls the rotary Delta's compiled Newton kernel
-        # (kernels.forward_newton) from 2000 poses; the kernel is rod-and-plate generic and belongs beside
-        # rodplate (e.g. pkmcal.robots.rodplate_kernels); nobody is on it yet.
-        ("pkmcal.robots.rodplate", "pkmcal.robots.rotary_delta"),
-    }
-)
+ALLOWED_FOR_NOW: frozenset[tuple[str, str]] = frozenset()
 
 
 @dataclass(frozen=True)

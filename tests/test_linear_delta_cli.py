@@ -388,7 +388,7 @@ def test_a_target_beyond_the_carriage_limits_names_the_row_in_mm(
         tmp_path / "j.csv",
     )
     assert "t.csv: row 3 " in err and "row 2 " not in err
-    assert "outside the joint limits" in err and "mm" in err and "deg" not in err
+    assert "outside the robot's joint limits" in err and "mm" in err and "deg" not in err
     assert not (tmp_path / "j.csv").exists()
 
 

@@ -288,9 +288,11 @@ class RobotModel(abc.ABC):
             k, j = (int(v) for v in np.argwhere(bad)[0])
             unit = self.joints.display_units[j]
             scale = float(self.joints.display_scale()[j])
+            # A batch of one names no number (the caller names the file row).
+            which = f"target {k + 1} " if x.shape[0] > 1 else "target "
             raise PkmcalError(
-                f"{what}: target {k + 1} ({', '.join(f'{c:.6g}' for c in x[k])} mm) needs "
-                f"{self.joints.names[j]} = {q[k, j] * scale:.6g} {unit}, outside the joint limits "
+                f"{what}: {which}({', '.join(f'{c:.6g}' for c in x[k])} mm) needs "
+                f"{self.joints.names[j]} = {q[k, j] * scale:.6g} {unit}, outside the robot's joint limits "
                 f"[{lim[j, 0] * scale:.6g}, {lim[j, 1] * scale:.6g}] {unit}"
             )
 

@@ -135,7 +135,7 @@ def solve_forward(
 
     Each pose iterates until ``max_k ||B_k - A_k| - l_k| <= tol``; converged poses drop out of the batch.
     With six rods and ``compiled`` the iteration runs in the compiled kernel
-    :func:`pkmcal.robots.rotary_delta.kernels.forward_newton` (one pose per loop, the same steps); should any
+    :func:`pkmcal.robots.rodplate_kernels.forward_newton` (one pose per loop, the same steps); should any
     pose fail
     there, the NumPy iteration below, the reference, runs the whole batch again and reports it. By default
     (``compiled=None``) the kernel serves batches from :data:`COMPILED_FROM` poses, so that small problems
@@ -162,7 +162,7 @@ def solve_forward(
     if compiled is None:
         compiled = A.shape[0] >= COMPILED_FROM
     if compiled and A.ndim == 3 and A.shape[1] == 6 and b.shape == (6, 3):
-        from pkmcal.robots.rotary_delta import kernels as delta_kernels
+        from pkmcal.robots import rodplate_kernels as delta_kernels
 
         N = A.shape[0]
         Ck, Rk = np.empty((N, 3)), np.empty((N, 3, 3))

@@ -134,6 +134,8 @@ JOINT_LAYOUT = ParameterLayout(names=("q1", "q2", "q3"), units=("mm", "mm", "mm"
 
 #: The fields of :class:`LinearDeltaGeometry` that are lengths (mm), in robot-file order.
 LENGTH_FIELDS = ("tower_radius", "effector_radius", "rod_length", "rod_spacing", "print_radius")
+#: Largest magnitude accepted for a length of the geometry (mm): 1 km.
+MAX_ABS_MM = 1e6
 #: Keys a robot file's ``[geometry]`` must have; ``print_radius`` may be left out (default 120 mm).
 REQUIRED_KEYS = ("tower_radius", "effector_radius", "rod_length", "rod_spacing", "tcp")
 
@@ -261,6 +263,8 @@ class LinearDeltaGeometry:
             else:
                 if not _is_number(v):
                     raise PkmcalError(f"{source}: geometry.{key} must be a number (mm), got {v!r}")
+                if abs(v) > MAX_ABS_MM:  # NaN falls through to the positive-length check
+                    raise PkmcalError(f"{source}: geometry.{key} = {v!r} is not a plausible length (mm)")
                 values[key] = float(v)
         try:
             return cls(**values)

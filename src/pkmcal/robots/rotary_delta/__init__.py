@@ -43,7 +43,8 @@ def robot_of(geometry: DeltaGeometry) -> Robot:
     """The generic :class:`Robot` of a :class:`DeltaGeometry` (which carries its tool and targets)."""
     return Robot(
         kind=NAME,
-        geometry=geometry,
+        # The dimensions only: the tool, targets, names and limits are the Robot's (one source of truth).
+        geometry=replace(geometry, targets=(), name="", serial="", joint_limits=None),
         tool=geometry.tcp,
         targets=geometry.targets,
         name=geometry.name,
