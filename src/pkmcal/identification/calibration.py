@@ -124,6 +124,11 @@ class Calibration:
     info: dict[str, Any] = field(default_factory=dict, repr=False)
     #: The error model bound to ``robot`` (set from ``robot`` and ``model``).
     robot_model: RobotModel = field(init=False, repr=False, compare=False)
+    #: The last robot given to :meth:`compensate` and the model bound to it (checked once: both are
+    #: immutable), so that a loop over single targets does not rebuild them at every call.
+    _last_bound: list[tuple[object, RobotModel]] = field(
+        default_factory=list, init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         robot = as_robot(self.robot)
@@ -207,15 +212,27 @@ class Calibration:
         """
         if method not in COMPENSATION_METHODS:
             raise PkmcalError(f"method must be one of {', '.join(COMPENSATION_METHODS)}, got {method!r}")
-        now = self.robot if robot is None else as_robot(robot)
-        self.check_robot(now)
+        model = self._bound_to(robot)
         if not accept_frame_shift:
             self.check_frame()
         x = np.asarray(targets, dtype=float)
-        n_op = len(self.robot_model.operational_rows)
+        n_op = len(model.operational_rows)
         if x.ndim != 2 or x.shape[1] != n_op:
             raise PkmcalError(f"targets must have shape (N, {n_op}), got {x.shape}")
-        return self.robot_model.with_robot(now).compensate(x, self.dk, method)
+        return model.compensate(x, self.dk, method)
+
+    def _bound_to(self, robot: object | None) -> RobotModel:
+        """The identified model bound to ``robot`` (checked with :meth:`check_robot`), or to the robot at
+        identification for ``None``."""
+        if robot is None:
+            return self.robot_model
+        if self._last_bound and self._last_bound[0][0] is robot:
+            return self._last_bound[0][1]
+        now = as_robot(robot)
+        self.check_robot(now)
+        model = self.robot_model if now == self.robot else self.robot_model.with_robot(now)
+        self._last_bound[:] = [(robot, model)]
+        return model
 
 
 #: Largest error value (display units) a calibration file may hold: beyond it the file is damaged.
