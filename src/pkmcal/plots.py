@@ -22,6 +22,7 @@ from pkmcal.params import FloatArray
 STRATEGY_STYLE: dict[str, dict[str, str]] = {
     "none": {"color": "tab:red", "label": "no calibration"},
     "classical": {"color": "tab:blue", "label": "classical calibration (virtual rods)"},
+    "classical_tilt": {"color": "tab:cyan", "label": "classical + tower tilt (virtual rods)", "ls": "-."},
     "improved": {"color": "tab:green", "label": "improved calibration (paper, first order)"},
     "improved_position_only": {"color": "tab:olive", "label": "improved, positions only", "ls": "--"},
     "nonlinear": {"color": "tab:purple", "label": "nonlinear identification + exact compensation"},
