@@ -294,11 +294,12 @@ def _check_names(spec: _Spec) -> None:
                 )
 
 
-def nominal_model(robot: Robot) -> RobotModel:
-    """The kind's default (complete) error model of ``robot`` with the tool at the plate origin: the
-    nominal robot whose points and orientations the sanity checks and the initial frame compare with."""
+def _default_model(robot: Robot) -> RobotModel:
+    """The kind's default (first, complete) error model bound to ``robot``: the nominal robot that the
+    sanity checks, the initial tracker frame and the expected rank compare with, whatever model is
+    identified (its exact forward model at zero errors)."""
     kind = get_kind(robot.kind)
-    return kind.model(robot, next(iter(kind.models))).with_tool(np.zeros(3))
+    return kind.model(robot, next(iter(kind.models)))
 
 
 def _joint_unit_words(robot: Robot) -> str:
@@ -310,7 +311,7 @@ def _check_nominal_assembles(robot: Robot, m: Measurements) -> None:
     """The nominal robot of the robot file can be assembled at the measured joints (else the robot file or
     the joints are at fault, not the measured positions)."""
     try:
-        nominal_model(robot).forward_pose(m.q)
+        _default_model(robot).with_tool(np.zeros(3)).forward_pose(m.q)
     except PkmcalError as exc:
         raise PkmcalError(
             f"the robot file's nominal geometry cannot be assembled at the joints of {m.source} ({exc}); "
@@ -446,9 +447,8 @@ def _problem(spec: _Spec, m: Measurements) -> tuple[Problem, tuple[int, ...], Fl
 
 
 def _nominal_problem(robot: Robot, m: Measurements) -> Problem:
-    """A problem on the nominal (default, complete) model of the kind, for the nominal robot's points."""
-    kind = get_kind(robot.kind)
-    return Problem(robot, m, next(iter(kind.models)), False, None, False, 1.0, 1.0)
+    """A problem on the kind's default model (:func:`_default_model`), for the nominal robot's points."""
+    return Problem(robot, m, _default_model(robot).model, False, None, False, 1.0, 1.0)
 
 
 def _initial_frame(robot: Robot, m: Measurements) -> RigidTransform:
@@ -1089,8 +1089,7 @@ def expected_rank(spec: _Spec, m: Measurements) -> int:
     measured quantities, model, fixed and chosen parameters (the first-order rank tolerance)."""
     from pkmcal.simulation import simulate_measurements
 
-    r = spec.robot
-    nominal = get_kind(r.kind).model(r, next(iter(get_kind(r.kind).models)))
+    nominal = _default_model(spec.robot)
     q = nominal.workspace_joints(EXPECTED_RANK_POSES, np.random.default_rng(0))
     zero = np.zeros(nominal.layout.size)
     rng = np.random.default_rng(0)
