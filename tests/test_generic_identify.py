@@ -143,10 +143,10 @@ def test_noiseless_nonlinear_identification_is_exact(printer: dict[str, Any]) ->
     assert _reproduces(first, printer["dk"], printer["q"]) > 1e-6
 
 
-@pytest.mark.benchmark
 def test_noiseless_nonlinear_identification_from_positions_is_exact(printer: dict[str, Any]) -> None:
-    """Slow (about 35 s): at the real printer the three turns of the effector ends about the nozzle are
-    only nearly null, and the nonlinear fit frees them, so it needs many iterations."""
+    """The slowest test here (about 6 s, 1400 evaluations against 18 with full poses): at the real printer
+    the three turns of the effector ends about the nozzle are only nearly null, the nonlinear fit frees
+    them (48 free for a structural rank of 30) and converges slowly along them."""
     m = replace(printer["exact"], rotvec=None)
     cal = identify(ROBOT, m, **NOISELESS)  # type: ignore[arg-type]
     assert cal.info["rank"] == 30
@@ -248,7 +248,7 @@ def test_workspace_error_of_a_calibration_file(printer: dict[str, Any]) -> None:
 
 def test_every_option_works_for_the_linear_delta(printer: dict[str, Any]) -> None:
     m = printer["noisy"]
-    pos = m.position.copy()  # type: ignore[union-attr]
+    pos = m.position.copy()
     pos[7] += [0.0, 0.0, 0.5]  # a blunder of 50 sigma
     bad = replace(m, position=pos)
     cal = identify(
