@@ -209,9 +209,11 @@ def test_sensitivity_is_the_derivative_of_the_forward_model(
     fd = central_differences(model, q, dk)
     length = model.characteristic_length
     assert_columns_close(S, fd, length, f"{kind} {name} sensitivity")
-    # The same with the pose handed over (the contract's shortcut).
+    # The same with the pose handed over (the contract's shortcut; a kind may then solve differently, e.g.
+    # inv(J_X) J_kC instead of a solve: equal to rounding, so entries that are structurally zero differ
+    # at 1e-16 of the matrix's size).
     np.testing.assert_allclose(
-        model.sensitivity(q, dk, pose=model.forward_pose(q, dk)), S, rtol=1e-12, atol=0
+        model.sensitivity(q, dk, pose=model.forward_pose(q, dk)), S, rtol=1e-12, atol=1e-13 * np.abs(S).max()
     )
     # Plate points: S_pos - [R (p - t)]x S_rot against differences of plate_points.
     p = np.tile(TARGETS[0][1], (4, 1))

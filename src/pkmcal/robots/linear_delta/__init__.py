@@ -80,7 +80,8 @@ class LinearDeltaComplete(_LinearDelta):
         self, q: ArrayLike, dk: ArrayLike | None = None, *, pose: Pose | None = None
     ) -> FloatArray:
         """``S_C`` by the implicit-function theorem on the rod equations (eq. 21), ``(N, 6, 54)``."""
-        return complete.sensitivity_complete(q, self.geometry, dk)
+        known = None if pose is None else pose.extra
+        return complete.sensitivity_complete(q, self.geometry, dk, pose=known)
 
     def inverse_joints(
         self, x: ArrayLike, dk: ArrayLike | None = None, *, q_start: ArrayLike | None = None

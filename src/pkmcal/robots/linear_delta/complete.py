@@ -678,7 +678,11 @@ def inverse_joints(
 
 
 def constraint_jacobians(
-    q: ArrayLike, geometry: LinearDeltaGeometry, dk: ArrayLike | None = None
+    q: ArrayLike,
+    geometry: LinearDeltaGeometry,
+    dk: ArrayLike | None = None,
+    *,
+    pose: LinearDeltaPose | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, LinearDeltaPose]:
     """``J_X``, ``J_kC`` and ``J_q`` of the rod equations at the exact pose: ``J_X dX = J_kC dk + J_q dq``.
 
@@ -698,9 +702,11 @@ def constraint_jacobians(
     J_kC : ndarray, shape (N, 6, 54)
     J_q : ndarray, shape (N, 6, 3)
     pose : LinearDeltaPose
-        The forward solution at which they were evaluated.
+        The forward solution at which they were evaluated (the one given, when given: it must be
+        :func:`forward_pose` at the same ``q`` and ``dk``).
     """
-    pose = forward_pose(q, geometry, dk)
+    if pose is None:
+        pose = forward_pose(q, geometry, dk)
     p = parts(geometry, dk)
     qa = pose.q
     n = qa.shape[0]
@@ -747,7 +753,11 @@ def _solve_checked(JX: FloatArray, rhs: FloatArray) -> FloatArray:
 
 
 def sensitivity_complete(
-    q: ArrayLike, geometry: LinearDeltaGeometry, dk: ArrayLike | None = None
+    q: ArrayLike,
+    geometry: LinearDeltaGeometry,
+    dk: ArrayLike | None = None,
+    *,
+    pose: LinearDeltaPose | None = None,
 ) -> FloatArray:
     """Complete sensitivity ``S_C = J_X^-1 J_kC``, eq. (21): ``dX = S_C dk_C`` at the exact pose.
 
@@ -758,6 +768,8 @@ def sensitivity_complete(
     geometry : LinearDeltaGeometry
     dk : array_like, shape (54,), optional
         Errors at which to linearise; zero (the nominal geometry) by default.
+    pose : LinearDeltaPose, optional
+        :func:`forward_pose` at the same ``q`` and ``dk``, to save the forward solve.
 
     Returns
     -------
@@ -770,7 +782,7 @@ def sensitivity_complete(
     PkmcalError
         Where the forward model fails, or at a singular pose.
     """
-    JX, Jk, _, _ = constraint_jacobians(q, geometry, dk)
+    JX, Jk, _, _ = constraint_jacobians(q, geometry, dk, pose=pose)
     return _solve_checked(JX, Jk)
 
 
