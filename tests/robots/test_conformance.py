@@ -3,8 +3,7 @@
 Parametrised over every registered kind (:func:`pkmcal.robots.kinds`) x each of its error models, on two
 robots per kind: the kind's default robot and the same robot with an off-axis tool and three plate
 targets. Everything goes through the contract (:class:`pkmcal.robots.base.RobotModel`), the generic
-simulation and the generic identification; nothing here knows a kind, except the optional rod-closure hook
-(:data:`ROD_CLOSURE`), because the contract has no method for it yet.
+simulation and the generic identification; nothing here knows a kind.
 
 What is checked, and why the tolerances are what they are:
 
@@ -17,7 +16,8 @@ What is checked, and why the tolerances are what they are:
   one pose (to round-off: each pose's Newton is its own).
 * round trips: ``inverse_joints(forward_pose(q, dk).tcp, dk) == q``; ``inverse_nominal`` inverts the
   error-free forward model; ``inverse_jacobian_nominal`` equals central differences of ``inverse_nominal``.
-* rod closure to 1e-10 mm at solved poses (forward and inverse), for the models that have a hook.
+* rod closure (``rod_closure``: the rods, or the virtual rods of a classical model) to 1e-10 mm at solved
+  poses (forward and inverse).
 * ``compensate`` (exact) puts the TCP on the target to 1e-9 mm; ``approx`` leaves a second-order error.
 * simulate -> identify -> recover, noiseless, nonlinear method: the identified model reproduces the measured
   poses and 50 other poses to 1e-9 mm; the identified errors equal the true ones within the base (the
@@ -28,7 +28,6 @@ What is checked, and why the tolerances are what they are:
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import replace
 from functools import cache
 from typing import Any
@@ -91,32 +90,6 @@ def joint_tol(model: RobotModel) -> FloatArray:
 
 def transpose(R: FloatArray) -> FloatArray:
     return np.swapaxes(R, -1, -2)
-
-
-# --------------------------------------------------------------------------------- optional kind hooks
-def _rotary_closure(model: RobotModel, q: FloatArray, pose: Pose, dk: FloatArray) -> FloatArray:
-    from pkmcal.robots import rodplate
-    from pkmcal.robots.rotary_delta import complete
-
-    p = complete.parts(model.geometry, dk)
-    A, _ = complete.rod_ends(q, p)
-    B = rodplate.plate_points(pose.tcp, pose.R, p.b, p.tool)
-    return np.linalg.norm(B - A, axis=-1) - p.lengths
-
-
-def _linear_closure(model: RobotModel, q: FloatArray, pose: Pose, dk: FloatArray) -> FloatArray:
-    from pkmcal.robots.linear_delta import complete
-
-    return complete.rod_closure(q, pose.extra, model.geometry, dk)  # the kind's own pose, from forward_pose
-
-
-#: ``(kind, model) -> f(model, q, pose, dk)``: ``|A_ij B_ij| - l_ij`` (mm) of each rod of the robot with
-#: errors ``dk`` at joints ``q`` and plate pose ``pose``, shape (N, n_rods). The contract has no rod-closure
-#: method (requested); until it has one, a kind opts in here and the others are skipped, naming the gap.
-ROD_CLOSURE: dict[tuple[str, str], Callable[[RobotModel, FloatArray, Pose, FloatArray], FloatArray]] = {
-    ("delta", "complete"): _rotary_closure,
-    ("linear_delta", "complete"): _linear_closure,
-}
 
 
 # --------------------------------------------------------------------------------------- the contract
@@ -350,10 +323,11 @@ def test_inverse_jacobian_nominal_is_the_derivative_of_inverse_nominal(
 @pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize(("kind", "name"), CASES)
 def test_rod_closure(kind: str, name: str, variant: str) -> None:
-    closure = ROD_CLOSURE.get((kind, name))
-    if closure is None:
-        pytest.skip(f"{kind} {name}: no rod-closure hook (the contract has no rod-closure method yet)")
     model = model_for(kind, name, variant)
+
+    def closure(model: RobotModel, q: FloatArray, pose: Pose, dk: FloatArray) -> FloatArray:
+        return model.rod_closure(q, pose, dk)
+
     rng = np.random.default_rng(6)
     q = model.workspace_joints(8, rng)
     dk = random_dk(model, rng)

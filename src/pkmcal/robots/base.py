@@ -233,6 +233,14 @@ class RobotModel(abc.ABC):
         """
 
     @abc.abstractmethod
+    def rod_closure(self, q: ArrayLike, pose: Pose, dk: ArrayLike | None = None) -> FloatArray:
+        """How far each rod of the model is from its length at joints ``q`` and plate ``pose`` (mm).
+
+        ``|A B| - l`` per rod (the virtual rods of a classical model), shape ``(N, n_rods)``: zero at a pose
+        the model solved (forward or inverse), to the solver's tolerance.
+        """
+
+    @abc.abstractmethod
     def inverse_nominal(self, x: ArrayLike) -> FloatArray:
         """``IPR_S(x, k_S)`` of the nominal (error-free) robot, eq. (29); ``(N, n_op) -> (N, n_q)``."""
 

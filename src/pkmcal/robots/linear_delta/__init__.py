@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout, as_points
+from pkmcal.robots import rodplate
 from pkmcal.robots.base import POSITION_ROWS, CompensationMethod, Kind, Pose, Robot, RobotModel
 from pkmcal.robots.linear_delta import classical, complete
 from pkmcal.robots.linear_delta.complete import JOINT_LAYOUT, LinearDeltaGeometry
@@ -83,6 +84,14 @@ class LinearDeltaComplete(_LinearDelta):
         known = None if pose is None else pose.extra
         return complete.sensitivity_complete(q, self.geometry, dk, pose=known)
 
+    def rod_closure(self, q: ArrayLike, pose: Pose, dk: ArrayLike | None = None) -> FloatArray:
+        """``|A_ij B_ij| - l_ij`` of the six rods, shape (N, 6) (mm)."""
+        p = complete.parts(self.geometry, dk)
+        A, _ = complete.rod_ends(as_points(q, "joints q"), p)
+        B = rodplate.plate_points(pose.tcp, pose.R, p.b, p.tool)
+        out: FloatArray = np.linalg.norm(B - A, axis=-1) - p.lengths
+        return out
+
     def inverse_joints(
         self, x: ArrayLike, dk: ArrayLike | None = None, *, q_start: ArrayLike | None = None
     ) -> FloatArray:
@@ -127,6 +136,14 @@ class LinearDeltaClassical(_LinearDelta):
         S = classical.sensitivity_classical(q, self.geometry, dk, tilt=self.tilt)
         out = np.zeros((S.shape[0], 6, S.shape[2]))
         out[:, :3] = S
+        return out
+
+    def rod_closure(self, q: ArrayLike, pose: Pose, dk: ArrayLike | None = None) -> FloatArray:
+        """The three virtual rods: effector centre to each virtual carriage minus its length, (N, 3) (mm)."""
+        cols = classical.columns(self.geometry, dk, tilt=self.tilt)
+        M = cols.carriages(as_points(q, "joints q"))
+        centre = as_points(pose.tcp, "nozzle") - cols.tool
+        out: FloatArray = np.linalg.norm(centre[:, None, :] - M, axis=-1) - cols.lengths
         return out
 
     def inverse_joints(

@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout, as_points
+from pkmcal.robots import rodplate
 from pkmcal.robots.base import POSITION_ROWS, CompensationMethod, Kind, Pose, Robot, RobotModel
 from pkmcal.robots.rotary_delta import classical, complete, fast, workspace
 from pkmcal.robots.rotary_delta.classical import LENGTH_FIELDS, DeltaGeometry
@@ -113,6 +114,14 @@ class RotaryDeltaComplete(_RotaryDelta):
         out: FloatArray = np.linalg.inv(JX) @ Jk
         return out
 
+    def rod_closure(self, q: ArrayLike, pose: Pose, dk: ArrayLike | None = None) -> FloatArray:
+        """``|A_ij B_ij| - l_ij`` of the six rods, shape (N, 6) (mm)."""
+        p = complete.parts(self.geometry, dk)
+        A, _ = complete.rod_ends(as_points(q, "joints q"), p)
+        B = rodplate.plate_points(pose.tcp, pose.R, p.b, p.tool)
+        out: FloatArray = np.linalg.norm(B - A, axis=-1) - p.lengths
+        return out
+
     def inverse_joints(
         self, x: ArrayLike, dk: ArrayLike | None = None, *, q_start: ArrayLike | None = None
     ) -> FloatArray:
@@ -148,6 +157,10 @@ class RotaryDeltaClassical(_RotaryDelta):
         out = np.zeros((S.shape[0], 6, S.shape[2]))
         out[:, :3] = S
         return out
+
+    def rod_closure(self, q: ArrayLike, pose: Pose, dk: ArrayLike | None = None) -> FloatArray:
+        """The three virtual rods: TCP distance to each sphere centre minus its radius, (N, 3) (mm)."""
+        return classical.virtual_rod_closure(q, pose.tcp, self.geometry, dk)
 
     def inverse_joints(
         self, x: ArrayLike, dk: ArrayLike | None = None, *, q_start: ArrayLike | None = None

@@ -401,6 +401,21 @@ def forward_simplified(q: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike | No
     return _solve_forward(qa, _chains(geometry, dk))[0]
 
 
+def virtual_rod_closure(
+    q: ArrayLike, x: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike | None = None
+) -> FloatArray:
+    """``|x - c_i| - (L_B + dLB_i)`` for the three virtual rods at joints ``q`` and TCP ``x``, (N, 3) (mm).
+
+    ``c_i`` are the sphere centres of :func:`forward_simplified`; zero where ``x`` solves the model.
+    """
+    qa = as_points(q, "joint values q")
+    ch = _chains(geometry, dk)
+    E, _, _ = _arms(qa, ch)
+    c = _centres(E, ch)
+    out: FloatArray = np.linalg.norm(as_points(x, "TCP x")[:, None, :] - c, axis=-1) - ch.LB
+    return out
+
+
 def inverse_simplified(x: ArrayLike, geometry: DeltaGeometry, dk: ArrayLike | None = None) -> FloatArray:
     """Simplified inverse position relationship ``q = IPR_S(x, k_S)`` (Table 1), in closed form.
 
