@@ -160,16 +160,18 @@ def parsed(path: Path) -> dict[str, Any]:
 @pytest.mark.parametrize("case", list(CASES))
 def test_round_trip_of_the_files_identify_writes(files: dict[str, Path], case: str) -> None:
     """Everything of the file is in the record: written back, the same dict, the same keys in the same
-    order, the same JSON text (``format_version`` added to a file that has none)."""
+    order, the same JSON text; ``identify`` writes the version first, and ``format_version`` is added to a
+    file that has none."""
     data = parsed(files[case])
+    assert next(iter(data)) == "format_version" and data["format_version"] == FORMAT_VERSION == 1
     written = write_calibration(read_calibration(data, f"calibration file {case}"))
-    assert written.pop("format_version") == FORMAT_VERSION == 1
     assert written == data
     assert list(written) == list(data)
     assert json.dumps(written, indent=2) == json.dumps(data, indent=2)
-    # A file written with the version reads back to itself.
-    again = write_calibration(read_calibration(write_calibration(read_calibration(data))))
-    assert again == {"format_version": 1, **data}
+    # A file written before the version was (version 1) reads back to the same file, with the version.
+    older = {k: v for k, v in data.items() if k != "format_version"}
+    again = write_calibration(read_calibration(write_calibration(read_calibration(older))))
+    assert again == data and list(again) == list(data)
 
 
 def test_the_cases_cover_every_part_of_the_file(files: dict[str, Path]) -> None:

@@ -31,9 +31,16 @@ import pytest
 
 from pkmcal import PkmcalError, Validation, identify
 from pkmcal.identification import workflow
-from pkmcal.identification.calibration import Calibration, calibration_from_dict, calibration_workspace_error
+from pkmcal.identification.calibration import (
+    Calibration,
+    calibration_from_dict,
+    calibration_from_record,
+    calibration_workspace_error,
+)
 from pkmcal.identification.nonlinear import NOISELESS_SIGMA
 from pkmcal.identification.problem import Problem, RigidTransform
+from pkmcal.identification.result import ParameterEstimate
+from pkmcal.io.calibration_file import write_calibration
 from pkmcal.robots import get_kind
 from pkmcal.rotations import rotation_matrix
 from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
@@ -231,6 +238,32 @@ def test_the_calibration_file_reads_back(exact_calibration: Calibration) -> None
         back.compensate(x, other)
 
 
+def test_identify_builds_the_record_the_file_is_written_from(exact_calibration: Calibration) -> None:
+    """The record holds the identified errors in display units; ``info`` is its file (version first, the
+    same dict at every access); a full file read back carries its record, a minimal one none."""
+    cal = exact_calibration
+    rec = cal.record
+    assert rec is not None and rec.model == cal.model == "complete" and rec.measurement.frame == "base"
+    lay = cal.layout
+    assert [p.name for p in rec.parameters] == list(lay.names)
+    assert [p.unit for p in rec.parameters] == list(lay.display_units)
+    np.testing.assert_allclose([p.value for p in rec.parameters], lay.to_display(cal.dk), rtol=1e-12)
+    assert rec.identifiability.rank == 33 and rec.identifiability.n_parameters == 54
+    assert sum(p.status == "identified" for p in rec.parameters) == len(rec.covariance.parameters)
+    assert rec.validation.outcome == "not-run" and rec.provenance.command is None
+    data = write_calibration(rec)
+    assert cal.info == data and cal.info is cal.info and next(iter(data)) == "format_version"
+    full = calibration_from_dict(data, source="c.json")
+    assert full.record is not None and write_calibration(full.record) == data
+    minimal = calibration_from_dict({k: data[k] for k in ("model", "robot", "parameters")})
+    assert minimal.record is None and minimal.info == {}
+    for back in (full, minimal, calibration_from_record(rec)):
+        np.testing.assert_array_equal(back.dk, full.dk)
+        assert back.frame_shift is None and back.robot == cal.robot
+    with pytest.raises(PkmcalError, match="the calibration record is of the complete model, not classical"):
+        Calibration("classical", ROBOT, np.zeros(12), record=rec)
+
+
 def test_workspace_error_of_a_calibration_file(printer: dict[str, Any]) -> None:
     cal = identify(ROBOT, printer["noisy"], **NOISY)  # type: ignore[arg-type]
     ws = calibration_workspace_error(calibration_from_dict(dict(cal.info)), n_targets=60)
@@ -285,23 +318,23 @@ def test_plate_targets_on_the_effector(printer: dict[str, Any]) -> None:
 
 def test_sanity_checks_use_the_kind() -> None:
     w = workflow.check_error_sizes(
-        [{"name": "s1", "value": 0.02, "unit": "1", "status": "identified"}], ROBOT
+        [ParameterEstimate(name="s1", value=0.02, unit="1", status="identified")], ROBOT
     )
-    assert w is not None and "s1 = 0.02 1" in w["message"] and "/ 0.01" in w["message"]
+    assert w is not None and "s1 = 0.02 1" in w.message and "/ 0.01" in w.message
     assert (
         workflow.check_error_sizes(
-            [{"name": "s1", "value": 0.002, "unit": "1", "status": "identified"}], ROBOT
+            [ParameterEstimate(name="s1", value=0.002, unit="1", status="identified")], ROBOT
         )
         is None
     )
     limited = replace(ROBOT, joint_limits=((0.0, 400.0),) * 3)
     q = np.array([[10.0, 20.0, 30.0], [10.0, 450.0, 30.0]])
     w = workflow.check_joint_limits(q, ("1", "2"), limited)
-    assert w is not None and "poses 2" in w["message"] and "(mm, sign, order)" in w["message"]
+    assert w is not None and "poses 2" in w.message and "(mm, sign, order)" in w.message
     assert workflow.check_metres(ROBOT) is None
     metres = replace(ROBOT, geometry=replace(ROBOT.geometry, rod_spacing=0.05))
     w = workflow.check_metres(metres)
-    assert w is not None and "rod_spacing = 0.05" in w["message"]
+    assert w is not None and "rod_spacing = 0.05" in w.message
 
 
 def test_problem_refuses_orientations_a_model_does_not_predict(printer: dict[str, Any]) -> None:

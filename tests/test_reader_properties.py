@@ -593,10 +593,10 @@ def calibration_texts(draw: st.DrawFn) -> tuple[bytes, bool]:
 
 
 def _read_calibration(path: Path) -> Any:
-    """The CLI's path: the JSON object of the file, then :func:`calibration_from_dict`."""
-    from pkmcal.cli import _read_calibration_file
+    """The JSON object of the file (the CLI's reader), then :func:`calibration_from_dict`."""
+    from pkmcal.io.calibration_file import read_calibration_json
 
-    return calibration_from_dict(_read_calibration_file(path), source=str(path))
+    return calibration_from_dict(read_calibration_json(path), source=str(path))
 
 
 @SETTINGS

@@ -18,6 +18,7 @@ from pkmcal.identification.registration import (
     rigid_fit_covariance,
     tcp_covariance_from_frame,
 )
+from pkmcal.identification.result import RegistrationRecord
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.rotations import rotation_matrix, rotation_vector
@@ -153,8 +154,18 @@ def test_workspace_error_adds_the_registration_term() -> None:
     old = calibration_workspace_error(cal, n_targets=40)
     truth, base, tracker = _setup()
     T, r = fit_rigid(base, tracker)
-    reg = registration_info(rigid_fit_covariance(base, tracker, T, r, sigma_mm=SIGMA))
-    with_reg = replace(cal, info=cal.info | {"registration": {"file": "reg.csv", "points": 8} | reg})
+    cov = rigid_fit_covariance(base, tracker, T, r, sigma_mm=SIGMA)
+    reg = registration_info(cov)
+    registered = RegistrationRecord(
+        file="reg.csv",
+        points=8,
+        residual_rms_mm=float(np.sqrt(np.mean(r**2))),
+        residual_max_mm=float(np.max(r)),
+        residuals_mm=r,
+        covariance=cov,
+    )
+    assert cal.record is not None
+    with_reg = replace(cal, record=replace(cal.record, registration=registered))
     new = calibration_workspace_error(with_reg, n_targets=40)
     np.testing.assert_array_equal(new.targets, old.targets)
     P = tcp_covariance_from_frame(reg["covariance"], old.targets, truth.t)
@@ -163,7 +174,7 @@ def test_workspace_error_adds_the_registration_term() -> None:
     )
     # The registration matters here (a tracker 1.5 m away, 8 points, 0.005 mm): it is not a rounding term.
     assert np.mean(new.after_sd_mm**2) > 1.2 * np.mean(old.after_sd_mm**2)
-    no_cov = replace(cal, info=cal.info | {"registration": {"file": "reg.csv", "points": 8}})
+    no_cov = replace(cal, record=replace(cal.record, registration=replace(registered, covariance=None)))
     np.testing.assert_array_equal(
         calibration_workspace_error(no_cov, n_targets=40).after_sd_mm, old.after_sd_mm
     )

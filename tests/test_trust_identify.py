@@ -10,11 +10,20 @@ from pkmcal import PkmcalError, Validation, identify
 from pkmcal.identification import workflow as di
 from pkmcal.identification.calibration import (
     Calibration,
+    calibration_from_dict,
+    calibration_from_record,
     random_errors,
     simulate_measurements,
     workspace_joints,
 )
 from pkmcal.identification.problem import RigidTransform
+from pkmcal.identification.result import (
+    CalibrationWarning,
+    ParameterEstimate,
+    ValidationResult,
+    ValidationScores,
+)
+from pkmcal.io.calibration_file import read_calibration, write_calibration
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta import fast as delta_fast
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
@@ -34,7 +43,8 @@ def robot() -> dict:
 
 
 def codes(cal: Calibration) -> list[str]:
-    return [w["code"] for w in cal.info["warnings"]]
+    assert cal.record is not None and cal.record.warnings is not None
+    return [w.code for w in cal.record.warnings]
 
 
 # ------------------------------------------------------------------------------ outliers and validation
@@ -122,21 +132,35 @@ def test_clean_data_verdict_ok_statuses_and_pose_residuals_in_mm(robot: dict) ->
 def test_check_sigma0_is_a_chi_square_test() -> None:
     assert di.check_sigma0(1.02, 300) is None
     high = di.check_sigma0(1.5, 300)
-    assert high is not None and high["code"] == "sigma0-high" and "p = " in high["message"]
-    assert "300 degrees of freedom" in high["message"]
+    assert high is not None and high.code == "sigma0-high" and "p = " in high.message
+    assert "300 degrees of freedom" in high.message
     # The same sigma0 on 4 degrees of freedom is chance (p ~ 0.2), not a finding.
     assert di.check_sigma0(1.5, 4) is None
     low = di.check_sigma0(0.5, 300)
-    assert low is not None and low["code"] == "sigma0-low"
+    assert low is not None and low.code == "sigma0-low"
+
+
+def scored(ratio: float, achieved_rms_mm: float, predicted_rms_mm: float = 0.02) -> ValidationResult:
+    """A scored 5-fold validation with these figures (the others do not enter the check)."""
+    scores = ValidationScores(
+        folds=5,
+        points=40,
+        achieved_rms_mm=achieved_rms_mm,
+        achieved_max_mm=achieved_rms_mm,
+        predicted_rms_mm=predicted_rms_mm,
+        floor_rms_mm=0.0,
+        ratio=ratio,
+        note="",
+    )
+    return ValidationResult.scored("kfold", 5, scores)
 
 
 def test_check_validation_ratio() -> None:
-    v = {"ratio": 1.0, "achieved_rms_mm": 0.02, "predicted_rms_mm": 0.02}
-    assert di.check_validation(v) is None
-    assert di.check_validation({"kind": "none"}) is None
-    w = di.check_validation(v | {"ratio": 2.0, "achieved_rms_mm": 0.04})
-    assert w is not None and w["code"] == "validation-ratio" and "2 times" in w["message"]
-    assert di.check_validation(v | {"ratio": 0.5}) is not None
+    assert di.check_validation(scored(1.0, 0.02)) is None
+    assert di.check_validation(ValidationResult.not_run()) is None
+    w = di.check_validation(scored(2.0, 0.04))
+    assert w is not None and w.code == "validation-ratio" and "2 times" in w.message
+    assert di.check_validation(scored(0.5, 0.02)) is not None
 
 
 def test_expected_rank_is_the_structural_rank_of_the_measured_quantities(robot: dict) -> None:
@@ -149,7 +173,7 @@ def test_expected_rank_is_the_structural_rank_of_the_measured_quantities(robot: 
     assert di.expected_rank(replace(spec, fix={"l11": 0.0}), m) == 41
     assert di.check_rank(42, 42, 51) is None
     w = di.check_rank(30, 42, 51)
-    assert w is not None and w["code"] == "rank-low" and "42" in w["message"]
+    assert w is not None and w.code == "rank-low" and "42" in w.message
 
 
 def test_poses_bunched_in_one_corner_give_a_low_rank_warning(robot: dict) -> None:
@@ -164,23 +188,24 @@ def test_check_repeated_poses_names_them() -> None:
     q = np.radians([[0.0, 1.0, 2.0], [3.0, 4.0, 5.0], [0.0, 1.0, 2.0], [6.0, 7.0, 8.0]])
     labels = ("1", "2", "3", "4")
     w = di.check_repeated_poses(q, labels)
-    assert w is not None and w["code"] == "repeated-poses" and "poses 1, 3" in w["message"]
+    assert w is not None and w.code == "repeated-poses" and "poses 1, 3" in w.message
     assert di.check_repeated_poses(q[:2], labels[:2]) is None
 
 
 def test_check_error_sizes() -> None:
-    ok = [{"name": "l11", "value": 0.3, "unit": "mm", "status": "identified"}]
+    ok = [ParameterEstimate(name="l11", value=0.3, unit="mm", status="identified")]
     assert di.check_error_sizes(ok, G) is None
-    big = [*ok, {"name": "a11_x", "value": 6.0, "unit": "mm", "status": "identified"}]
+    big = [*ok, ParameterEstimate(name="a11_x", value=6.0, unit="mm", status="identified")]
     w = di.check_error_sizes(big, G)
-    assert w is not None and w["code"] == "errors-large" and "a11_x = 6 mm" in w["message"]
-    ang = [*ok, {"name": "beta1_x", "value": 1.5, "unit": "deg", "status": "held"}]
+    assert w is not None and w.code == "errors-large" and "a11_x = 6 mm" in w.message
+    ang = [*ok, ParameterEstimate(name="beta1_x", value=1.5, unit="deg", status="held")]
     assert di.check_error_sizes(ang, G) is not None
     # 2 % of the rod length bounds a small robot's errors.
     small = DeltaGeometry(base_radius=50, arm_length=100, rod_length=200, platform_radius=20, rod_spacing=30)
-    assert di.check_error_sizes([{"name": "l11", "value": 4.5, "unit": "mm", "status": "held"}], small)
+    assert di.check_error_sizes([ParameterEstimate(name="l11", value=4.5, unit="mm", status="held")], small)
     assert (
-        di.check_error_sizes([{"name": "l11", "value": 9.0, "unit": "mm", "status": "absorbed"}], G) is None
+        di.check_error_sizes([ParameterEstimate(name="l11", value=9.0, unit="mm", status="absorbed")], G)
+        is None
     )
 
 
@@ -199,7 +224,7 @@ def test_check_metres() -> None:
         base_radius=0.2, arm_length=0.5, rod_length=1.106, platform_radius=0.048, rod_spacing=0.1
     )
     w = di.check_metres(metres)
-    assert w is not None and w["code"] == "robot-in-metres" and "arm_length = 0.5" in w["message"]
+    assert w is not None and w.code == "robot-in-metres" and "arm_length = 0.5" in w.message
     assert di.check_metres(G) is None
 
 
@@ -207,14 +232,14 @@ def test_check_joint_limits_names_the_poses() -> None:
     g = replace(G, joint_limits=((-1.0, 0.5),) * 3)
     q = np.array([[0.0, 0.0, 0.0], [0.0, 0.6, 0.0], [-1.1, 0.0, 0.0]])
     w = di.check_joint_limits(q, ("a", "b", "c"), g)
-    assert w is not None and w["code"] == "joints-outside-limits" and "poses b, c" in w["message"]
+    assert w is not None and w.code == "joints-outside-limits" and "poses b, c" in w.message
     assert di.check_joint_limits(q[:1], ("a",), g) is None
     assert di.check_joint_limits(q, ("a", "b", "c"), G) is None
 
 
 def test_verdict() -> None:
     assert di.verdict([]).startswith("ok:")
-    w = [{"code": "sigma0-high", "message": ""}, {"code": "outliers-kept", "message": ""}]
+    w = [CalibrationWarning("sigma0-high", ""), CalibrationWarning("outliers-kept", "")]
     assert di.verdict(w) == "check: 2 warnings (sigma0-high, outliers-kept)"
 
 
@@ -294,6 +319,33 @@ def test_joint_frame_calibration_refuses_base_frame_compensation(robot: dict) ->
     assert "base-frame-shifted" not in codes(reg)
     miss = np.linalg.norm(delta.forward_complete(reg.compensate(x), G, robot["dk"]).tcp - x, axis=1)
     assert miss.max() < 0.05
+
+
+def test_every_reader_of_the_file_keeps_the_base_frame_shift(robot: dict) -> None:
+    """The record of a joint frame estimate says its base frame is shifted; the calibration read back from
+    the full file, from the record, and from a minimal file with the frame estimate refuse base-frame
+    targets alike."""
+    rng = np.random.default_rng(4)
+    R, t = rotation_matrix(np.array([0.2, -0.1, 1.0])), np.array([1500.0, -300.0, 800.0])
+    meas = simulate_measurements(G, robot["dk"], robot["q"], 0.01, 0.002, rng, tracker_from_base=(R, t))
+    joint = identify(G, meas, frame="tracker", validation=NO_VAL, **SIG)
+    rec = joint.record
+    assert rec is not None and rec.frame_estimate is not None and not rec.frame_estimate.determines_base_frame
+    assert joint.frame_shift == rec.frame_estimate.base_frame_reason
+    assert joint.frame_shift is not None and "(no registration)" in joint.frame_shift
+    data = write_calibration(rec)
+    minimal = {k: data[k] for k in ("model", "robot", "parameters", "frame_estimate")}
+    x = delta.forward_complete(robot["q"][:2], G).tcp
+    readers = (calibration_from_dict(data), calibration_from_record(read_calibration(data)))
+    for back in (*readers, calibration_from_dict(minimal)):
+        assert back.frame_shift == joint.frame_shift
+        with pytest.raises(PkmcalError, match="in the base frame: the base frame was estimated with the"):
+            back.compensate(x)
+        np.testing.assert_array_equal(
+            back.compensate(x, accept_frame_shift=True), readers[0].compensate(x, accept_frame_shift=True)
+        )
+    assert all(back.record is not None for back in readers)
+    assert calibration_from_dict(minimal).record is None
 
 
 # -------------------------------------------------------------------------------------- compensation

@@ -1,14 +1,20 @@
 """Calibration of a robot of any kind: the identified robot, its compensation, and its file.
 
 Pure computation (no files): :mod:`pkmcal.cli` reads and writes. A :class:`Calibration` is what
-``pkmcal identify`` writes and ``pkmcal compensate`` reads; identification itself is in
-:mod:`pkmcal.identification.workflow`, simulation in :mod:`pkmcal.simulation` (re-exported here for old
-callers). Written once against the contract :class:`pkmcal.robots.base.RobotModel`: no kind is imported.
+``pkmcal identify`` writes and ``pkmcal compensate`` reads: the identified robot, and its record
+(:class:`~pkmcal.identification.result.CalibrationRecord`, what the calibration file holds). The file's keys
+are known to :mod:`pkmcal.io.calibration_file` only; :func:`calibration_from_record`,
+:func:`calibration_from_model` and :func:`calibration_from_dict` check what it read against the kind's
+model. Identification itself is in :mod:`pkmcal.identification.workflow`, simulation in
+:mod:`pkmcal.simulation` (re-exported here for old callers). Written once against the contract
+:class:`pkmcal.robots.base.RobotModel`: no kind is imported.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Literal
 
 import numpy as np
@@ -17,7 +23,14 @@ from numpy.typing import ArrayLike
 from pkmcal.compensation import tcp_standard_deviation
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.linear import LinearIdentification
-from pkmcal.identification.registration import registration_tcp_variance
+from pkmcal.identification.registration import registration_info, registration_tcp_variance
+from pkmcal.identification.result import CalibrationRecord, IdentifiedModel
+from pkmcal.io.calibration_file import (
+    REQUIRED_KEYS,
+    read_calibration,
+    read_identified_model,
+    write_calibration,
+)
 from pkmcal.params import FloatArray, ParameterLayout
 from pkmcal.robots import as_model, as_robot, get_kind, kinds
 from pkmcal.robots.base import COMPENSATION_METHODS, CompensationMethod, Robot, RobotModel
@@ -51,6 +64,8 @@ __all__ = [
     "Model",
     "WorkspaceError",
     "calibration_from_dict",
+    "calibration_from_model",
+    "calibration_from_record",
     "calibration_workspace_error",
     "layout_of",
     "random_errors",
@@ -113,15 +128,24 @@ class Calibration:
         zero elsewhere.
     identification : LinearIdentification or None
         The full result (``None`` for a calibration read back from a file).
-    info : dict
-        JSON-ready description (the calibration file, see ``docs/formats.md``).
+    record : CalibrationRecord or None
+        Everything the calibration file holds: parameters with their std, identifiability, residuals,
+        outliers, validation, frame, provenance, warnings and verdict (``cal.record.identifiability.rank``).
+        ``None`` for a calibration made from errors alone or read from a minimal file (``model``, ``robot``,
+        ``parameters``). Its model must be ``model``.
+    frame_shift : str or None
+        Why the calibration's base frame is not the robot's (a tracker frame estimated without a
+        registration), ``None`` when it is: :meth:`check_frame` refuses base-frame targets then. With a
+        ``record``, taken from its frame estimate
+        (:attr:`~pkmcal.identification.result.FrameEstimate.determines_base_frame`).
     """
 
     model: Model
     robot: Robot
     dk: FloatArray
     identification: LinearIdentification | None = field(default=None, repr=False)
-    info: dict[str, Any] = field(default_factory=dict, repr=False)
+    record: CalibrationRecord | None = field(default=None, repr=False)
+    frame_shift: str | None = field(default=None, repr=False)
     #: The error model bound to ``robot`` (set from ``robot`` and ``model``).
     robot_model: RobotModel = field(init=False, repr=False, compare=False)
     #: The last robot given to :meth:`compensate` and the model bound to it (checked once: both are
@@ -138,6 +162,23 @@ class Calibration:
         object.__setattr__(self, "model", name)
         object.__setattr__(self, "robot_model", bound)
         object.__setattr__(self, "dk", bound.layout.error_vector(self.dk, "identified errors dk"))
+        rec = self.record
+        if rec is not None:
+            if rec.model != name:
+                raise PkmcalError(f"the calibration record is of the {rec.model} model, not {name}")
+            fe = rec.frame_estimate
+            shift = None
+            if fe is not None and not fe.determines_base_frame:
+                shift = fe.base_frame_reason or FRAME_SHIFT_REASON
+            object.__setattr__(self, "frame_shift", shift)
+
+    @cached_property
+    def info(self) -> dict[str, Any]:
+        """The calibration file's content (``docs/formats.md``): ``write_calibration(record)`` (``{}``
+        without a record), made at the first access and the same dict after it. Kept for scripts written
+        before :attr:`record` (read its attributes instead); changing the dict changes neither the record nor
+        what pkmcal computes or writes."""
+        return {} if self.record is None else write_calibration(self.record)
 
     @property
     def layout(self) -> ParameterLayout:
@@ -160,13 +201,12 @@ class Calibration:
             )
 
     def check_frame(self) -> None:
-        """Raise unless this calibration's base frame is the robot's (see ``accept_frame_shift``)."""
-        fe = self.info.get("frame_estimate") or {}
-        # Files written before "base_frame_determined" existed: a joint estimate is never determined.
-        if fe.get("base_frame_determined", fe.get("source") != "joint") is False:
+        """Raise unless this calibration's base frame is the robot's (see ``accept_frame_shift`` and
+        :attr:`frame_shift`)."""
+        if self.frame_shift is not None:
             raise PkmcalError(
                 "this calibration cannot compensate targets given in the base frame: "
-                f"{fe.get('base_frame_reason') or 'its base frame was estimated with the geometry'}. "
+                f"{self.frame_shift}. "
                 "Identify again with a registration (--registration), or accept the shift "
                 "(--accept-frame-shift) if the targets do not depend on where the base frame is"
             )
@@ -237,6 +277,8 @@ class Calibration:
 
 #: Largest error value (display units) a calibration file may hold: beyond it the file is damaged.
 MAX_CALIBRATION_VALUE = 1e6
+#: :attr:`Calibration.frame_shift` of a frame estimate that does not say why its base frame is shifted.
+FRAME_SHIFT_REASON = "its base frame was estimated with the geometry"
 
 
 def _model_names() -> list[str]:
@@ -244,50 +286,54 @@ def _model_names() -> list[str]:
     return list(dict.fromkeys(m for k in kinds() for m in get_kind(k).models))
 
 
-def calibration_from_dict(data: dict[str, Any], source: str = "calibration") -> Calibration:
-    """Read back a calibration file written by ``pkmcal identify``
-    (``pkmcal.identification.workflow.identify``), for any kind.
+def calibration_from_model(
+    identified: IdentifiedModel, source: str = "calibration", record: CalibrationRecord | None = None
+) -> Calibration:
+    """The calibration of what compensation reads from a file
+    (:func:`pkmcal.io.calibration_file.read_identified_model`), checked against its kind's model.
 
-    The ``robot`` table is read by :func:`pkmcal.io.robot_file.robot_from_dict`; ``model`` must be one of
-    its kind's models (canonical name) and ``parameters`` must hold each of its errors once, in its
-    display unit.
+    Parameters
+    ----------
+    identified : IdentifiedModel
+        Model name, robot table, each parameter's value and unit (display units).
+    source : str
+        Named in errors (the file).
+    record : CalibrationRecord, optional
+        The full record of the same file, kept as :attr:`Calibration.record`.
+
+    Returns
+    -------
+    Calibration
+        With ``frame_shift`` from the file's frame estimate.
+
+    Raises
+    ------
+    PkmcalError
+        Naming ``source``: a model no kind has, a robot table that does not read
+        (:func:`pkmcal.io.robot_file.robot_from_dict`), a model of another kind, a parameter that is not
+        one of the model's, in another unit or beyond :data:`MAX_CALIBRATION_VALUE`, a parameter missing.
     """
     from pkmcal.io.robot_file import robot_from_dict
 
-    try:
-        model = data["model"]
-        robot_table = data["robot"]
-        plist = data["parameters"]
-    except KeyError as exc:
-        raise PkmcalError(
-            f"{source}: missing key {exc.args[0]!r} (is this a pkmcal calibration file?)"
-        ) from None
+    model = identified.model
     known = _model_names()
-    if not isinstance(model, str) or model not in known:
+    if model not in known:
         raise PkmcalError(f"{source}: model must be one of {', '.join(known)}, got {model!r}")
-    robot = as_robot(robot_from_dict(robot_table, source=f"{source} (robot)"))
+    robot = as_robot(robot_from_dict(dict(identified.robot), source=f"{source} (robot)"))
     kind = get_kind(robot.kind)
     if model not in kind.models:
         raise PkmcalError(
             f"{source}: model must be one of {', '.join(kind.models)} for a {kind.name} robot, got {model!r}"
         )
     layout = kind.models[model].layout
-    if not isinstance(plist, list):
-        raise PkmcalError(f"{source}: 'parameters' must be a list")
-    values: dict[str, float] = {}
-    for k, p in enumerate(plist):
-        try:
-            name, value, unit = p["name"], p["value"], p["unit"]
-        except (KeyError, TypeError):
-            raise PkmcalError(f"{source}: parameters[{k}] needs name, value and unit") from None
-        if not isinstance(name, str) or name not in layout.names:
+    for k, (name, value) in enumerate(identified.values.items()):
+        if name not in layout.names:
             raise PkmcalError(
                 f"{source}: parameters[{k}] has name {name!r}, which is not a parameter of the {model} model"
             )
-        if name in values:
-            raise PkmcalError(f"{source}: parameter {name!r} is given twice (parameters[{k}])")
-        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+        if not np.isfinite(value):
             raise PkmcalError(f"{source}: parameter {name!r} has value {value!r}, expected a finite number")
+        unit = identified.units[name]
         i = layout.index(name)
         if unit != layout.display_units[i]:
             raise PkmcalError(
@@ -298,12 +344,57 @@ def calibration_from_dict(data: dict[str, Any], source: str = "calibration") -> 
                 f"{source}: parameter {name!r} = {value!r} {unit} is not a plausible error "
                 f"(at most {MAX_CALIBRATION_VALUE:g} {unit} in size)"
             )
-        values[name] = float(value)
-    missing = [n for n in layout.names if n not in values]
+    missing = [n for n in layout.names if n not in identified.values]
     if missing:
         raise PkmcalError(f"{source}: parameters missing: {', '.join(missing)}")
-    dk = layout.from_display(np.array([values[n] for n in layout.names]))
-    return Calibration(model=model, robot=robot, dk=dk, identification=None, info=data)
+    dk = layout.from_display(np.array([identified.values[n] for n in layout.names]))
+    shift = None
+    if not identified.base_frame_determined:
+        shift = identified.base_frame_reason or FRAME_SHIFT_REASON
+    return Calibration(model=model, robot=robot, dk=dk, identification=None, record=record, frame_shift=shift)
+
+
+def calibration_from_record(record: CalibrationRecord, source: str = "calibration") -> Calibration:
+    """The calibration of a record (:func:`pkmcal.io.calibration_file.read_calibration`, or
+    :attr:`Calibration.record`), checked against its kind's model as :func:`calibration_from_model`.
+
+    Raises
+    ------
+    PkmcalError
+        As :func:`calibration_from_model`, and for a record without a robot table.
+    """
+    if record.robot is None:
+        raise PkmcalError(f"{source}: missing key 'robot' (is this a pkmcal calibration file?)")
+    identified = IdentifiedModel(
+        model=record.model,
+        robot=record.robot,
+        values={p.name: p.value for p in record.parameters},
+        units={p.name: p.unit for p in record.parameters},
+    )
+    return calibration_from_model(identified, source, record=record)
+
+
+def calibration_from_dict(data: Mapping[str, Any], source: str = "calibration") -> Calibration:
+    """Read back a calibration file written by ``pkmcal identify``
+    (``pkmcal.identification.workflow.identify``), for any kind.
+
+    What compensation needs is read by :func:`pkmcal.io.calibration_file.read_identified_model` (a full
+    file or a minimal one: ``model``, ``robot``, ``parameters``) and checked by
+    :func:`calibration_from_model`: the ``robot`` table is read by
+    :func:`pkmcal.io.robot_file.robot_from_dict`; ``model`` must be one of its kind's models (canonical
+    name) and ``parameters`` must hold each of its errors once, in its display unit. A full file (every
+    key of :data:`pkmcal.io.calibration_file.REQUIRED_KEYS`) is also read whole
+    (:func:`pkmcal.io.calibration_file.read_calibration`) into :attr:`Calibration.record`.
+
+    Raises
+    ------
+    PkmcalError
+        Naming ``source`` and the key: see :func:`read_identified_model`, :func:`calibration_from_model`
+        and, for a full file, :func:`read_calibration`.
+    """
+    identified = read_identified_model(data, source)
+    record = read_calibration(data, source) if all(k in data for k in REQUIRED_KEYS) else None
+    return calibration_from_model(identified, source, record=record)
 
 
 #: Evaluation targets of :func:`calibration_workspace_error` (seeded: the same for every report).
@@ -364,14 +455,12 @@ def calibration_workspace_error(
     calibration's own model predicts (:attr:`Calibration.robot_model`). (Also importable from
     :mod:`pkmcal.studies.rotary_delta`, where it was first written.)
 
-    Parameters
-    ----------
     The predicted error after compensation (``after_sd_mm``) includes the uncertainty of the estimated
-    robot parameters (``info["covariance"]``, at the compensated joints) and, when the calibration records
-    it, that of the registration that defines its base frame (``info["registration"]["covariance"]``,
+    robot parameters (``record.covariance``, at the compensated joints) and, when the calibration records
+    it, that of the registration that defines its base frame (``record.registration.covariance``,
     :func:`pkmcal.identification.registration.registration_tcp_variance`, at the targets): the two are
-    independent and
-    their variances add. It does not include the robot's repeatability, model errors beyond the
+    independent and their variances add. A calibration without a record predicts no error after
+    compensation (zeros). It does not include the robot's repeatability, model errors beyond the
     calibration's model, or the accuracy of the targets. Calibrations written before the registration's
     covariance was recorded give the robot parameters' term only.
 
@@ -380,7 +469,7 @@ def calibration_workspace_error(
     calibration : Calibration
         An identified robot, e.g. read back with
         :func:`pkmcal.identification.calibration.calibration_from_dict`;
-        its ``info["covariance"]`` (parameters in display units) gives the prediction after compensation.
+        its ``record.covariance`` (parameters in display units) gives the prediction after compensation.
     n_targets : int
     seed : int
 
@@ -391,8 +480,8 @@ def calibration_workspace_error(
     Raises
     ------
     PkmcalError
-        If the covariance of the file does not match its parameters, the registration's covariance is not
-        a 6x6 matrix in rad and mm, or too few workspace joints are within the robot's joint limits.
+        If the covariance has non-finite values, the registration's covariance is not a finite 6x6
+        matrix, or too few workspace joints are within the robot's joint limits.
     """
     model = calibration.robot_model
     lay = calibration.layout
@@ -400,9 +489,9 @@ def calibration_workspace_error(
     dk = calibration.dk
     x = model.forward_pose(q).tcp
     before = np.linalg.norm(model.forward_pose(q, dk).tcp - x, axis=1)
-    cov = calibration.info.get("covariance") or {}
-    names = [str(s) for s in cov.get("parameters", [])]
-    matrix = np.asarray(cov.get("matrix", []), dtype=float).reshape(len(names), len(names))
+    rec = calibration.record
+    names = [] if rec is None else list(rec.covariance.parameters)
+    matrix = np.zeros((0, 0)) if rec is None else rec.covariance.matrix
     # Parameters of the robot only (a tracker frame, if estimated, moves no TCP in the base frame).
     keep = [k for k, s in enumerate(names) if s in lay.names]
     idx = tuple(lay.index(names[k]) for k in keep)
@@ -416,7 +505,10 @@ def calibration_workspace_error(
     except PkmcalError:
         q_c, compensated = q, False
     after: FloatArray = tcp_standard_deviation(model, q_c, dk, idx, C) if idx else np.zeros(n_targets)
-    frame = registration_tcp_variance(calibration.info.get("registration"), x)
+    reg = None if rec is None else rec.registration
+    frame = None
+    if reg is not None and reg.covariance is not None:
+        frame = registration_tcp_variance(registration_info(reg.covariance), x)
     if frame is not None:
         after = np.sqrt(after**2 + frame)
     return WorkspaceError(targets=x, before_mm=before, after_sd_mm=after, compensated=compensated)

@@ -4,15 +4,16 @@ validation.
 Builds a :class:`pkmcal.identification.problem.Problem` on the kind's error model (the contract
 :class:`pkmcal.robots.base.RobotModel`: no kind is imported here), solves it first order and (by default)
 nonlinearly, detects bad poses from the standardised residuals, cross-validates on poses not used for the
-fit, and returns a :class:`pkmcal.identification.calibration.Calibration` whose ``info`` is the
-calibration file.
+fit, and returns a :class:`pkmcal.identification.calibration.Calibration` whose ``record`` (a
+:class:`pkmcal.identification.result.CalibrationRecord`, built here part by part) is what the calibration
+file holds (:mod:`pkmcal.io.calibration_file` writes it).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import scipy.stats
@@ -42,6 +43,32 @@ from pkmcal.identification.problem import (
     RigidTransform,
     fit_rigid,
 )
+from pkmcal.identification.result import (
+    OUTLIER_MODES,
+    STATUSES,
+    CalibrationRecord,
+    CalibrationWarning,
+    CovarianceEstimate,
+    FitOptions,
+    FlaggedPose,
+    FrameEstimate,
+    IdentifiabilitySummary,
+    MeasurementSummary,
+    NonlinearFit,
+    OutlierCheck,
+    OutlierMode,
+    ParameterEstimate,
+    ParameterPrior,
+    PoseResiduals,
+    Provenance,
+    Residuals,
+    ResidualStatistics,
+    StatedNoise,
+    Status,
+    ValidationPoints,
+    ValidationResult,
+    ValidationScores,
+)
 from pkmcal.io.measurements import Measurements
 from pkmcal.params import FloatArray, ParameterLayout
 from pkmcal.robots import as_model, as_robot, get_kind
@@ -49,18 +76,15 @@ from pkmcal.robots.base import Robot, RobotModel
 from pkmcal.rotations import rotation_vector
 
 Frame = Literal["base", "tracker"]
-Outliers = Literal["flag", "drop", "robust"]
-OUTLIER_MODES: tuple[Outliers, ...] = ("flag", "drop", "robust")
+#: What to do with outlier poses (:data:`pkmcal.identification.result.OUTLIER_MODES`).
+Outliers = OutlierMode
 
 #: A pose is flagged when the RMS of its standardised residuals exceeds this many times the typical one.
 DEFAULT_OUTLIER_THRESHOLD = 5.0
 #: At most this fraction of the poses is flagged as outliers.
 MAX_OUTLIER_FRACTION = 0.25
-#: The status of each parameter in the calibration file: ``identified`` (estimated, with a std),
-#: ``absorbed`` (not identifiable from these data; its effect is carried by the base parameters of
-#: ``absorbed_into``), ``excluded`` (by the user: ``fix``, or outside ``only``), ``held`` (identifiable in
-#: principle, held at its first-order value because the data determine it too poorly).
-STATUSES = ("identified", "absorbed", "excluded", "held")
+#: What the validation's ``poses_used`` says (the training and the scored poses).
+POSES_USED = "trained on the poses of the fit, scored on the poses not flagged as outliers"
 
 
 @dataclass(frozen=True)
@@ -156,8 +180,9 @@ def identify(
     Returns
     -------
     Calibration
-        ``model`` is the canonical name; ``info["model"]`` too (``"complete"``/``"simplified"`` for the
-        rotary Delta).
+        ``model`` is the canonical name, ``record.model`` too (``"complete"``/``"simplified"`` for the
+        rotary Delta); ``record`` is everything the calibration file holds (without the command line's
+        provenance and registration, which :mod:`pkmcal.cli` adds).
     """
     r = as_robot(robot)
     kind = get_kind(r.kind)
@@ -216,38 +241,34 @@ def identify(
         flagged = _flag(z, outlier_threshold, _rows_per_pose(fit.problem))
         stats = z
     keep = np.array([k for k in range(m.n_poses) if k not in flagged], dtype=int)
-    info = _info(spec, m, fit, r, sigma_mm, sigma_deg)
     rpp = _rows_per_pose(fit.problem)
-    info["outliers"] = {
-        "mode": outliers,
-        "threshold": outlier_threshold,
-        "limit_sigma": outlier_threshold * _typical(np.delete(stats, sorted(flagged)), rpp),
-        "poses": [
-            {
-                "pose": m.labels[k],
-                "residual_sigma": float(stats[k]),
-                "reason": f"RMS standardised residual {stats[k]:.3g} > {outlier_threshold:g} x typical",
-            }
+    outlier_check = OutlierCheck(
+        mode=outliers,
+        threshold=outlier_threshold,
+        limit_sigma=outlier_threshold * _typical(np.delete(stats, sorted(flagged)), rpp),
+        poses=tuple(
+            FlaggedPose(
+                pose=m.labels[k],
+                residual_sigma=float(stats[k]),
+                reason=f"RMS standardised residual {stats[k]:.3g} > {outlier_threshold:g} x typical",
+            )
             for k in sorted(flagged, key=lambda k: -stats[k])
-        ],
-        "used_in_fit": outliers != "drop" or not flagged,
-    }
+        ),
+        used_in_fit=outliers != "drop" or not flagged,
+    )
     # The validation scores the procedure that made the written model: its training folds hold the poses
     # the fit used (flagged ones too, unless dropped); the held-out poses it scores are the unflagged ones
     # (a flagged pose is a suspect measurement, not a test of the model).
     train_pool = keep if outliers == "drop" else np.arange(m.n_poses)
-    info["validation"] = _validate(
-        spec, m, val, "huber" if outliers == "robust" else "linear", fit, train_pool, keep
+    validated = _validate(spec, m, val, "huber" if outliers == "robust" else "linear", fit, train_pool, keep)
+    record = _record(
+        spec, m, fit, r, sigma_mm, sigma_deg, outlier_check, replace(validated, poses_used=POSES_USED)
     )
-    info["validation"]["poses_used"] = (
-        "trained on the poses of the fit, scored on the poses not flagged as outliers"
-    )
-    warnings = sanity_warnings(spec, m, fit, info)
-    info["warnings"] = warnings
+    warnings = sanity_warnings(spec, m, fit, record)
     stages.report(1.0)
-    info["verdict"] = verdict(warnings, validated="achieved_rms_mm" in info["validation"])
+    record = replace(record, warnings=tuple(warnings), verdict=verdict(warnings, validated=record.validated))
     dk = fit.theta[: fit.problem.model_layout.size]
-    return Calibration(model=model, robot=r, dk=dk, identification=fit.final, info=info)
+    return Calibration(model=model, robot=r, dk=dk, identification=fit.final, record=record)
 
 
 def _fit_with_outliers(
@@ -610,7 +631,7 @@ def _validate(
     whole: _Fit,
     train_pool: np.ndarray,
     test_pool: np.ndarray,
-) -> dict[str, Any]:
+) -> ValidationResult:
     """Cross-validation: identify without some poses, predict their measured points, compare.
 
     The poses are split into folds (seeded); each fold is identified on the poses of ``train_pool`` outside
@@ -619,7 +640,7 @@ def _validate(
     optimum of the fold's own data.
     """
     if val.kind == "none":
-        return {"kind": "none"}
+        return ValidationResult.not_run()
     n = m.n_poses
     order = np.random.default_rng(0).permutation(n)
     if val.kind == "kfold":
@@ -633,7 +654,7 @@ def _validate(
         held = np.isin(np.arange(n), f)
         pairs.append((np.nonzero(in_train & ~held)[0], np.nonzero(in_test & held)[0]))
     if any(tr.size == 0 or te.size == 0 for tr, te in pairs):
-        return {"kind": val.kind, "value": val.value, "skipped": f"too few poses ({n}) for this validation"}
+        return ValidationResult.skipped(val.kind, val.value, f"too few poses ({n}) for this validation")
     achieved: list[FloatArray] = []
     model_var: list[FloatArray] = []
     labels: list[str] = []
@@ -643,11 +664,9 @@ def _validate(
         try:
             fit = _solve(fold_spec, m.subset(train), loss=loss, warm=whole)
         except PkmcalError as exc:
-            return {
-                "kind": val.kind,
-                "value": val.value,
-                "skipped": f"a training fold could not be identified: {exc}",
-            }
+            return ValidationResult.skipped(
+                val.kind, val.value, f"a training fold could not be identified: {exc}"
+            )
         tm = m.subset(test)
         tp, _, _ = _problem(spec, tm)
         theta = fit.theta_for(tp)
@@ -661,36 +680,38 @@ def _validate(
     res_all = np.concatenate(achieved)
     floor = np.sqrt(np.concatenate(model_var))
     pred = np.sqrt(3 * spec.sigma_mm**2 + floor**2)
-    return {
-        "kind": val.kind,
-        "value": val.value,
-        "folds": len(folds),
-        "points": int(res_all.size),
-        "achieved_rms_mm": float(np.sqrt(np.mean(res_all**2))),
-        "achieved_max_mm": float(np.max(res_all)),
-        "predicted_rms_mm": float(np.sqrt(np.mean(pred**2))),
-        "floor_rms_mm": float(np.sqrt(np.mean(floor**2))),
-        "ratio": float(np.sqrt(np.mean(res_all**2)) / np.sqrt(np.mean(pred**2))),
-        "note": "achieved: distance between each held-out measured point and the identified model's "
+    scores = ValidationScores(
+        folds=len(folds),
+        points=int(res_all.size),
+        achieved_rms_mm=float(np.sqrt(np.mean(res_all**2))),
+        achieved_max_mm=float(np.max(res_all)),
+        predicted_rms_mm=float(np.sqrt(np.mean(pred**2))),
+        floor_rms_mm=float(np.sqrt(np.mean(floor**2))),
+        ratio=float(np.sqrt(np.mean(res_all**2)) / np.sqrt(np.mean(pred**2))),
+        note="achieved: distance between each held-out measured point and the identified model's "
         "prediction; predicted: sqrt(3 sigma^2 + floor^2) (measurement noise plus model uncertainty)",
-        "per_point": {"pose": labels, "achieved_mm": res_all.tolist(), "predicted_mm": pred.tolist()},
-    }
+        per_point=ValidationPoints(poses=tuple(labels), achieved_mm=res_all, predicted_mm=pred),
+    )
+    return ValidationResult.scored(val.kind, val.value, scores)
 
 
-def _residual_block(stats_rms: dict[str, float], stats_max: dict[str, float]) -> dict[str, float]:
-    out = {"position_rms_mm": stats_rms["mm"], "position_max_mm": stats_max["mm"]}
-    if "rad" in stats_rms:
-        out["orientation_rms_deg"] = float(np.degrees(stats_rms["rad"]))
-        out["orientation_max_deg"] = float(np.degrees(stats_max["rad"]))
-    return out
+def _residual_block(stats_rms: Mapping[str, float], stats_max: Mapping[str, float]) -> ResidualStatistics:
+    """Residual statistics of one side of the fit (position in mm, orientation in deg when measured)."""
+    if "rad" not in stats_rms:
+        return ResidualStatistics(position_rms_mm=stats_rms["mm"], position_max_mm=stats_max["mm"])
+    return ResidualStatistics(
+        position_rms_mm=stats_rms["mm"],
+        position_max_mm=stats_max["mm"],
+        orientation_rms_deg=float(np.degrees(stats_rms["rad"])),
+        orientation_max_deg=float(np.degrees(stats_max["rad"])),
+    )
 
 
-def _info(
-    spec: _Spec, m: Measurements, fit: _Fit, robot: Robot, sigma_mm: float, sigma_deg: float
-) -> dict[str, Any]:
-    """The calibration file (see ``docs/formats.md``)."""
-    from pkmcal.io.robot_file import robot_to_dict
-
+def _parameter_estimates(
+    spec: _Spec, fit: _Fit, coeffs: Mapping[str, Mapping[str, float]]
+) -> list[ParameterEstimate]:
+    """Every parameter of the problem (the model's, then the tracker frame's when estimated), display
+    units, with its status (:data:`STATUSES`); ``coeffs``: :func:`_clean_coefficients` of the fit."""
     problem = fit.problem
     lay = problem.layout
     scale = lay.display_scale()
@@ -700,8 +721,7 @@ def _info(
     est_sub = final.identifiability.base
     estimated = {allowed[k] for k in est_sub}
     base_full = {allowed[k] for k in lin_iden.base}
-    coeffs = _clean_coefficients(fit)
-    absorbed = {n: list(c) for n, c in coeffs.items()}
+    absorbed = {n: tuple(c) for n, c in coeffs.items()}
     fixed = {lay.index(n) for n in spec.fix}
     poor = set(lin_iden.poorly_determined)
     held_reason = (
@@ -714,128 +734,178 @@ def _info(
         if i in estimated:
             k = est_sub.index(allowed.index(i))
             std = float(final.base_std[k] * scale[i])
-        entry: dict[str, Any] = {
-            "name": name,
-            "value": float(fit.theta[i] * scale[i]),
-            "std": std,
-            "unit": lay.display_units[i],
-            "identifiable": i in base_full,
-            "estimated": i in estimated,
-        }
+        status: Status
+        reason = None
+        into = None
         if i in fixed:
-            entry["fixed"] = True
-            entry |= {"status": "excluded", "reason": "held at the value given by --fix"}
+            status, reason = "excluded", "held at the value given by --fix"
         elif i not in allowed:
-            entry |= {"status": "excluded", "reason": "not in --only (held at 0)"}
+            status, reason = "excluded", "not in --only (held at 0)"
         elif i in estimated:
-            entry["status"] = "identified"
+            status = "identified"
         elif i in base_full or name in poor:
-            entry["status"] = "held"
-            entry["reason"] = held_reason
+            status, reason = "held", held_reason
         else:
-            entry["status"] = "absorbed"
-            entry["absorbed_into"] = absorbed.get(name, [])
-        params.append(entry)
+            status, into = "absorbed", absorbed.get(name, ())
+        params.append(
+            ParameterEstimate(
+                name=name,
+                value=float(fit.theta[i] * scale[i]),
+                unit=lay.display_units[i],
+                std=std,
+                identifiable=i in base_full,
+                estimated=i in estimated,
+                status=status,
+                reason=reason,
+                absorbed_into=into,
+                fixed=i in fixed,
+            )
+        )
+    return params
+
+
+def _frame_estimate(spec: _Spec, fit: _Fit, params: Sequence[ParameterEstimate]) -> FrameEstimate | None:
+    """The tracker frame of the fit (``None`` in the base frame); ``params`` are the frame's entries of
+    :func:`_parameter_estimates`."""
+    problem = fit.problem
+    if problem.frame is None:
+        return None
+    n_model = problem.model_layout.size
+    T = problem.frame.perturbed(fit.theta[n_model:] if problem.estimate_frame else np.zeros(6))
+    frame_names = problem.layout.names[n_model:]
+    inseparable = _inseparable_frame(fit) if problem.estimate_frame else []
+    crb_rot = _frame_rotation_crb_deg(fit) if problem.estimate_frame else []
+    return FrameEstimate(
+        source="registration" if spec.registration is not None else "joint",
+        separable=tuple(n for n in frame_names if n not in inseparable),
+        not_separable=tuple(inseparable),
+        warning=(
+            f"{', '.join(inseparable)} cannot be separated from the geometry with these data: "
+            "the identified geometry absorbs them, so the base frame it defines is shifted from "
+            "the robot's by that part; give a registration file (--registration) to compensate "
+            "targets given in the base frame"
+        )
+        if inseparable
+        else None,
+        base_frame_determined=not problem.estimate_frame,
+        base_frame_reason=None
+        if not problem.estimate_frame
+        else (
+            "the base frame was estimated with the geometry (no registration): at the nominal robot "
+            "a shift or rotation of the tracker is an exact combination of the robot's errors, so the "
+            "identified robot carries part of it (the rotation is separated only through the robot's "
+            "own errors"
+            + (
+                f"; with every identifiable parameter free its std is "
+                f"{', '.join(f'{v:.2g}' for v in crb_rot)} deg"
+                if crb_rot
+                else ""
+            )
+            + ") and its base frame is shifted from the robot's"
+        ),
+        rotation_std_all_free_deg=np.array(crb_rot, dtype=float),
+        base_from_tracker_rotation_deg=np.degrees(rotation_vector(T.R)),
+        base_from_tracker_translation_mm=T.t,
+        parameters=_frame_parameters(params, crb_rot),
+    )
+
+
+def _record(
+    spec: _Spec,
+    m: Measurements,
+    fit: _Fit,
+    robot: Robot,
+    sigma_mm: float,
+    sigma_deg: float,
+    outliers: OutlierCheck,
+    validation: ValidationResult,
+) -> CalibrationRecord:
+    """The calibration record of one identification (without warnings and verdict: see
+    :func:`sanity_warnings`, :func:`verdict`; the file's keys: ``docs/formats.md``)."""
+    from pkmcal.io.robot_file import robot_to_dict
+
+    problem = fit.problem
+    lay = problem.layout
+    scale = lay.display_scale()
+    allowed = fit.allowed
+    lin_iden = fit.linear.identifiability
+    final = fit.final
+    est_sub = final.identifiability.base
+    estimated = {allowed[k] for k in est_sub}
+    base_full = {allowed[k] for k in lin_iden.base}
+    n_model = problem.model_layout.size
+    coeffs = _clean_coefficients(fit)
+    params = _parameter_estimates(spec, fit, coeffs)
+    model_params = params[:n_model]
+    nonlinear = None
+    if isinstance(final, NonlinearIdentification):
+        nonlinear = NonlinearFit(
+            n_free=len(est_sub),
+            free=tuple(lay.names[allowed[k]] for k in est_sub),
+            held=tuple(lay.names[j] for j in allowed if j not in estimated),
+            numerical_rank_at_solution=len(final.crb_base),
+            convergence=final.convergence,
+        )
     before, after = final.stats_before(), final.stats_after()
     est_list = [allowed[k] for k in est_sub]
     est_scale = scale[est_list]
-    n_model = problem.model_layout.size
-    out: dict[str, Any] = {
-        "model": spec.model,
-        "method": spec.method,
-        "position_only": not problem.use_orientation,
-        "measured": "targets" if m.has_targets else "tcp",
-        "frame": spec.frame,
-        "n_poses": m.n_poses,
-        "n_equations": int(final.residuals_before.size),
-        # Geometry parameters only: the frame parameters' separability is reported in frame_estimate.
-        "rank": sum(1 for j in base_full if j < n_model),
-        "n_parameters": n_model,
-        "parameters": [p for p in params if lay.names.index(p["name"]) < n_model],
-        "base": [lay.names[allowed[k]] for k in lin_iden.base if allowed[k] < n_model],
-        # Not identifiable from these data (absorbed); excluded and held parameters are listed apart.
-        "unidentifiable": [p["name"] for p in params[:n_model] if p["status"] == "absorbed"],
-        "excluded": [p["name"] for p in params[:n_model] if p["status"] == "excluded"],
-        "held": [p["name"] for p in params[:n_model] if p["status"] == "held"],
-        "status_counts": {st: sum(1 for p in params[:n_model] if p["status"] == st) for st in STATUSES},
-        "no_effect": list(lin_iden.no_effect),
-        "poorly_determined": list(lin_iden.poorly_determined),
-        "combinations": _combinations(lin_iden.base_names, coeffs),
-        "condition_number": lin_iden.condition_number,
-        "observability_index": _observability(fit.linear),
-    }
-    if isinstance(final, NonlinearIdentification):
-        out["nonlinear"] = {
-            "n_free": len(est_sub),
-            "free": [lay.names[j] for j in est_list],
-            "held": [lay.names[j] for j in allowed if j not in estimated],
-            "numerical_rank_at_solution": len(final.crb_base),
-            "convergence": None if final.convergence is None else final.convergence.as_dict(),
-        }
-    if problem.frame is not None:
-        T = problem.frame.perturbed(fit.theta[n_model:] if problem.estimate_frame else np.zeros(6))
-        frame_names = lay.names[n_model:]
-        inseparable = _inseparable_frame(fit) if problem.estimate_frame else []
-        crb_rot = _frame_rotation_crb_deg(fit) if problem.estimate_frame else []
-        out["frame_estimate"] = {
-            "source": "registration" if spec.registration is not None else "joint",
-            "separable": [n for n in frame_names if n not in inseparable],
-            "not_separable": inseparable,
-            "warning": (
-                f"{', '.join(inseparable)} cannot be separated from the geometry with these data: "
-                "the identified geometry absorbs them, so the base frame it defines is shifted from "
-                "the robot's by that part; give a registration file (--registration) to compensate "
-                "targets given in the base frame"
-            )
-            if inseparable
-            else None,
-            "base_frame_determined": not problem.estimate_frame,
-            "base_frame_reason": None
-            if not problem.estimate_frame
-            else (
-                "the base frame was estimated with the geometry (no registration): at the nominal robot "
-                "a shift or rotation of the tracker is an exact combination of the robot's errors, so the "
-                "identified robot carries part of it (the rotation is separated only through the robot's "
-                "own errors"
-                + (
-                    f"; with every identifiable parameter free its std is "
-                    f"{', '.join(f'{v:.2g}' for v in crb_rot)} deg"
-                    if crb_rot
-                    else ""
-                )
-                + ") and its base frame is shifted from the robot's"
-            ),
-            "rotation_std_all_free_deg": crb_rot,
-            "base_from_tracker_rotation_deg": np.degrees(rotation_vector(T.R)).tolist(),
-            "base_from_tracker_translation_mm": T.t.tolist(),
-            "parameters": _frame_parameters(params[n_model:], crb_rot),
-        }
-    out |= {
-        "fixed": {n: v for n, v in spec.fix.items()},
-        "priors": {n: {"value": v, "std": s} for n, (v, s) in spec.priors.items()},
-        "only": None if spec.only is None else list(spec.only),
-        "sigma": {"mm": sigma_mm, "deg": sigma_deg},
-        "sigma0": final.sigma0,
-        "residuals": {
-            "before": _residual_block(before.rms, before.max_abs),
-            "after": _residual_block(after.rms, after.max_abs),
-        },
-        "pose_residuals": {
-            "labels": list(problem.measurements.labels),
-            "before_sigma": _pose_statistics(problem, final.residuals_before).tolist(),
-            "after_sigma": _pose_statistics(problem, final.residuals_after).tolist(),
-            "before_mm": _pose_rms_mm(problem, final.residuals_before).tolist(),
-            "after_mm": _pose_rms_mm(problem, final.residuals_after).tolist(),
-        },
-        "covariance": {
-            "parameters": [lay.names[j] for j in est_list],
-            "units": [lay.display_units[j] for j in est_list],
-            "matrix": (final.covariance * np.outer(est_scale, est_scale)).tolist(),
-        },
-        "robot": robot_to_dict(robot),
-        "measurements": m.source,
-    }
-    return out
+    return CalibrationRecord(
+        model=spec.model,
+        method=spec.method,
+        measurement=MeasurementSummary(
+            measured="targets" if m.has_targets else "tcp",
+            position_only=not problem.use_orientation,
+            frame=spec.frame,
+            n_poses=m.n_poses,
+            n_equations=int(final.residuals_before.size),
+        ),
+        parameters=tuple(model_params),
+        identifiability=IdentifiabilitySummary(
+            # Geometry parameters only: the frame parameters' separability is in the frame estimate.
+            rank=sum(1 for j in base_full if j < n_model),
+            n_parameters=n_model,
+            base=tuple(lay.names[allowed[k]] for k in lin_iden.base if allowed[k] < n_model),
+            # Not identifiable from these data (absorbed); excluded and held parameters are listed apart.
+            unidentifiable=tuple(p.name for p in model_params if p.status == "absorbed"),
+            no_effect=tuple(lin_iden.no_effect),
+            poorly_determined=tuple(lin_iden.poorly_determined),
+            combinations=_combinations(lin_iden.base_names, coeffs),
+            condition_number=float(lin_iden.condition_number),
+            observability_index=_observability(fit.linear),
+            excluded=tuple(p.name for p in model_params if p.status == "excluded"),
+            held=tuple(p.name for p in model_params if p.status == "held"),
+            status_counts={st: sum(1 for p in model_params if p.status == st) for st in STATUSES},
+        ),
+        sigma=StatedNoise(mm=sigma_mm, deg=sigma_deg),
+        sigma0=float(final.sigma0),
+        residuals=Residuals(
+            before=_residual_block(before.rms, before.max_abs),
+            after=_residual_block(after.rms, after.max_abs),
+        ),
+        pose_residuals=PoseResiduals(
+            labels=tuple(problem.measurements.labels),
+            before_sigma=_pose_statistics(problem, final.residuals_before),
+            after_sigma=_pose_statistics(problem, final.residuals_after),
+            before_mm=_pose_rms_mm(problem, final.residuals_before),
+            after_mm=_pose_rms_mm(problem, final.residuals_after),
+        ),
+        covariance=CovarianceEstimate(
+            parameters=tuple(lay.names[j] for j in est_list),
+            units=tuple(lay.display_units[j] for j in est_list),
+            matrix=final.covariance * np.outer(est_scale, est_scale),
+        ),
+        options=FitOptions(
+            fixed=dict(spec.fix),
+            priors={n: ParameterPrior(value=v, std=s) for n, (v, s) in spec.priors.items()},
+            only=spec.only,
+        ),
+        outliers=outliers,
+        validation=validation,
+        provenance=Provenance(measurements=m.source),
+        nonlinear=nonlinear,
+        frame_estimate=_frame_estimate(spec, fit, params[n_model:]),
+        robot=robot_to_dict(robot),
+    )
 
 
 def _max_std_text(lay: ParameterLayout) -> str:
@@ -889,18 +959,18 @@ def _combinations(base_names: tuple[str, ...], coeffs: dict[str, dict[str, float
     return out
 
 
-def _frame_parameters(params: list[dict[str, Any]], crb_rot: list[float]) -> list[dict[str, Any]]:
+def _frame_parameters(
+    params: Sequence[ParameterEstimate], crb_rot: Sequence[float]
+) -> tuple[ParameterEstimate, ...]:
     """The frame's entries; an estimated rotation's ``std`` is the one with every identifiable parameter
-    free (``crb_rot``), the std given the held parameters is kept as ``std_given_held``."""
+    free (``crb_rot``, deg), the std given the held parameters is kept as ``std_given_held``."""
     out = []
     for p in params:
-        q = dict(p)
-        k = FRAME_LAYOUT.names.index(p["name"])
-        if crb_rot and k < 3 and p["std"] is not None:
-            q["std_given_held"] = p["std"]
-            q["std"] = crb_rot[k]
-        out.append(q)
-    return out
+        k = FRAME_LAYOUT.names.index(p.name)
+        if crb_rot and k < 3 and p.std is not None:
+            p = replace(p, std=crb_rot[k], std_given_held=p.std)
+        out.append(p)
+    return tuple(out)
 
 
 def _frame_rotation_crb_deg(fit: _Fit) -> list[float]:
@@ -982,9 +1052,6 @@ def _observability(res: LinearIdentification) -> float:
 
 
 # --------------------------------------------------------------------------------------- sanity checks
-#: A warning: ``{"code": "kebab-case-code", "message": "what is wrong and what to do"}``.
-Warning = dict[str, str]
-
 #: sigma0 is "far from 1" when a chi-square test rejects it at this level and it is outside
 #: :data:`SIGMA0_RANGE` (a practical margin: on thousands of equations a 5 % misstated noise is significant
 #: but harmless).
@@ -1007,11 +1074,11 @@ SAME_JOINTS_RAD = 1e-9
 EXPECTED_RANK_POSES = 60
 
 
-def _warning(code: str, message: str) -> Warning:
-    return {"code": code, "message": message}
+def _warning(code: str, message: str) -> CalibrationWarning:
+    return CalibrationWarning(code=code, message=message)
 
 
-def check_sigma0(sigma0: float, dof: int) -> Warning | None:
+def check_sigma0(sigma0: float, dof: int) -> CalibrationWarning | None:
     """sigma0 far from 1: a two-sided chi-square test of ``dof * sigma0^2`` on ``dof`` degrees of freedom."""
     if dof <= 0 or not np.isfinite(sigma0):
         return None
@@ -1044,18 +1111,19 @@ def _p_text(p: float) -> str:
     return f"= {p:.2g}" if p > 1e-300 else "< 1e-300"
 
 
-def check_validation(validation: Mapping[str, Any]) -> Warning | None:
-    """Achieved accuracy on held-out poses far from the predicted one."""
-    ratio = validation.get("ratio")
-    if ratio is None:
+def check_validation(validation: ValidationResult) -> CalibrationWarning | None:
+    """Achieved accuracy on held-out poses far from the predicted one (a validation that was scored)."""
+    scores = validation.scores
+    if scores is None:
         return None
+    ratio = scores.ratio
     lo, hi = VALIDATION_RANGE
     if lo <= ratio <= hi:
         return None
     return _warning(
         "validation-ratio",
-        f"validation: the held-out poses are predicted to {validation['achieved_rms_mm']:.3g} mm RMS, "
-        f"{ratio:.3g} times the {validation['predicted_rms_mm']:.3g} mm the noise and the model promise"
+        f"validation: the held-out poses are predicted to {scores.achieved_rms_mm:.3g} mm RMS, "
+        f"{ratio:.3g} times the {scores.predicted_rms_mm:.3g} mm the noise and the model promise"
         + (
             "; the model does not generalise as its uncertainty says: check for outliers, the stated "
             "noise and the units"
@@ -1065,7 +1133,7 @@ def check_validation(validation: Mapping[str, Any]) -> Warning | None:
     )
 
 
-def check_rank(rank: int, expected: int, n_free: int) -> Warning | None:
+def check_rank(rank: int, expected: int, n_free: int) -> CalibrationWarning | None:
     """Fewer independent directions than well-spread poses of the same kind of measurement give."""
     if rank >= expected:
         return None
@@ -1112,7 +1180,7 @@ def expected_rank(spec: _Spec, m: Measurements) -> int:
     return ident.rank
 
 
-def check_repeated_poses(q: FloatArray, labels: Sequence[str]) -> Warning | None:
+def check_repeated_poses(q: FloatArray, labels: Sequence[str]) -> CalibrationWarning | None:
     """Poses measured at the same joints (the same pose entered twice)."""
     key = np.round(np.asarray(q) / SAME_JOINTS_RAD)
     _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
@@ -1129,27 +1197,27 @@ def check_repeated_poses(q: FloatArray, labels: Sequence[str]) -> Warning | None
     )
 
 
-def check_error_sizes(parameters: Sequence[Mapping[str, Any]], robot: object) -> Warning | None:
+def check_error_sizes(parameters: Sequence[ParameterEstimate], robot: object) -> CalibrationWarning | None:
     """Identified errors larger than a built robot plausibly has: lengths beyond :data:`MAX_ERROR_MM` or
     :data:`MAX_ERROR_FRACTION` of the robot's characteristic length
     (:attr:`~pkmcal.robots.base.RobotModel.characteristic_length`, the rods), angles beyond
     :data:`MAX_ERROR_DEG`, dimensionless errors (unit ``"1"``) beyond :data:`MAX_ERROR_RATIO`.
 
-    ``parameters`` are the calibration file's entries (display units); ``robot`` a Robot, a model or a
-    kind's geometry."""
+    ``parameters`` are the record's entries (display units; absorbed and excluded ones are not judged);
+    ``robot`` a Robot, a model or a kind's geometry."""
     length = as_model(robot).characteristic_length
     limit_mm = min(MAX_ERROR_MM, MAX_ERROR_FRACTION * length)
     limits = {"deg": MAX_ERROR_DEG, "1": MAX_ERROR_RATIO}
     big = []
     for p in parameters:
-        if p.get("status") in ("absorbed", "excluded"):
+        if p.status in ("absorbed", "excluded"):
             continue
-        limit = limits.get(p["unit"], limit_mm)
-        if abs(p["value"]) > limit:
-            big.append(f"{p['name']} = {p['value']:.3g} {p['unit']}")
+        limit = limits.get(p.unit, limit_mm)
+        if abs(p.value) > limit:
+            big.append(f"{p.name} = {p.value:.3g} {p.unit}")
     if not big:
         return None
-    ratio = f" / {MAX_ERROR_RATIO:g}" if any(p["unit"] == "1" for p in parameters) else ""
+    ratio = f" / {MAX_ERROR_RATIO:g}" if any(p.unit == "1" for p in parameters) else ""
     return _warning(
         "errors-large",
         f"identified errors beyond {limit_mm:.3g} mm / {MAX_ERROR_DEG:g} deg{ratio}: {', '.join(big[:8])}"
@@ -1159,7 +1227,7 @@ def check_error_sizes(parameters: Sequence[Mapping[str, Any]], robot: object) ->
     )
 
 
-def check_orientation_units(spec: _Spec, m: Measurements, fit: _Fit) -> Warning | None:
+def check_orientation_units(spec: _Spec, m: Measurements, fit: _Fit) -> CalibrationWarning | None:
     """Orientations that look like radians in the degree columns: when the fit is poor (sigma0 above
     :data:`SIGMA0_RANGE`), a first-order fit with the orientations multiplied by 180/pi is much better."""
     now = fit.linear.sigma0
@@ -1179,7 +1247,7 @@ def check_orientation_units(spec: _Spec, m: Measurements, fit: _Fit) -> Warning 
     )
 
 
-def check_metres(robot: object) -> Warning | None:
+def check_metres(robot: object) -> CalibrationWarning | None:
     """A robot file whose dimensions look like metres: a length of its ``[geometry]`` (the kind's table,
     :attr:`pkmcal.robots.base.Kind.write_geometry`; ``tcp`` aside) below :data:`METRES_BELOW_MM`.
 
@@ -1198,10 +1266,10 @@ def check_metres(robot: object) -> Warning | None:
 
 def _metres_hint(robot: Robot) -> str:
     w = check_metres(robot)
-    return "" if w is None else f" ({w['message']})"
+    return "" if w is None else f" ({w.message})"
 
 
-def check_joint_limits(q: FloatArray, labels: Sequence[str], robot: object) -> Warning | None:
+def check_joint_limits(q: FloatArray, labels: Sequence[str], robot: object) -> CalibrationWarning | None:
     """Measured joints (internal units, rad or mm) outside the robot file's ``[limits]``.
 
     ``robot``: a Robot, a model or a kind's geometry."""
@@ -1224,12 +1292,12 @@ def check_joint_limits(q: FloatArray, labels: Sequence[str], robot: object) -> W
     )
 
 
-def check_outliers_kept(outliers: Mapping[str, Any]) -> Warning | None:
+def check_outliers_kept(outliers: OutlierCheck) -> CalibrationWarning | None:
     """Poses flagged as outliers that stay in the fit (``--outliers flag``)."""
-    poses = outliers.get("poses", [])
-    if not poses or outliers.get("mode") != "flag":
+    poses = outliers.poses
+    if not poses or outliers.mode != "flag":
         return None
-    names = ", ".join(f"{p['pose']} ({p['residual_sigma']:.3g} sigma)" for p in poses[:10])
+    names = ", ".join(f"{p.pose} ({p.residual_sigma:.3g} sigma)" for p in poses[:10])
     return _warning(
         "outliers-kept",
         f"{len(poses)} pose(s) look like bad measurements and are kept in the fit: {names}; they pull the "
@@ -1238,38 +1306,42 @@ def check_outliers_kept(outliers: Mapping[str, Any]) -> Warning | None:
     )
 
 
-def check_frame(frame_estimate: Mapping[str, Any] | None) -> Warning | None:
+def check_frame(frame_estimate: FrameEstimate | None) -> CalibrationWarning | None:
     """A base frame estimated with the geometry (tracker frame, no registration)."""
-    if not frame_estimate or frame_estimate.get("base_frame_determined", True):
+    if frame_estimate is None or frame_estimate.determines_base_frame:
         return None
+    reason = frame_estimate.base_frame_reason or "the base frame was estimated with the geometry"
     return _warning(
         "base-frame-shifted",
-        f"{frame_estimate['base_frame_reason']}: targets given in the base frame would be missed by that "
+        f"{reason}: targets given in the base frame would be missed by that "
         "shift; give a registration file (--registration) to compensate them (compensate refuses them "
         "otherwise, unless --accept-frame-shift)",
     )
 
 
-def sanity_warnings(spec: _Spec, m: Measurements, fit: _Fit, info: Mapping[str, Any]) -> list[Warning]:
-    """All the checks on one identification, in the order they are reported."""
+def sanity_warnings(
+    spec: _Spec, m: Measurements, fit: _Fit, record: CalibrationRecord
+) -> list[CalibrationWarning]:
+    """All the checks on one identification (``record``: its result so far), in the order they are
+    reported."""
     final = fit.final
     dof = int(final.residuals_after.size - len(final.identifiability.base))
     found = [
         check_metres(spec.robot),
         check_joint_limits(m.q, m.labels, spec.robot),
         check_repeated_poses(m.q, m.labels),
-        check_outliers_kept(info["outliers"]),
+        check_outliers_kept(record.outliers),
         check_sigma0(final.sigma0, dof),
         check_orientation_units(spec, m, fit),
-        check_validation(info["validation"]),
+        check_validation(record.validation),
         check_rank(_numerical_rank(fit), expected_rank(spec, m), len(fit.allowed)),
-        check_error_sizes(info["parameters"], spec.robot),
-        check_frame(info.get("frame_estimate")),
+        check_error_sizes(record.parameters, spec.robot),
+        check_frame(record.frame_estimate),
     ]
     return [w for w in found if w is not None]
 
 
-def verdict(warnings: Sequence[Warning], validated: bool = True) -> str:
+def verdict(warnings: Sequence[CalibrationWarning], validated: bool = True) -> str:
     """One line: ``ok: ...`` without warnings, else ``check: N warnings (codes)``.
 
     ``validated``: whether a validation on unseen poses ran (the ``ok`` line says what was checked).
@@ -1278,5 +1350,5 @@ def verdict(warnings: Sequence[Warning], validated: bool = True) -> str:
         if validated:
             return "ok: fit consistent with the stated noise, validation agrees"
         return "ok: fit consistent with the stated noise (not validated on unseen poses)"
-    codes = ", ".join(w["code"] for w in warnings)
+    codes = ", ".join(w.code for w in warnings)
     return f"check: {len(warnings)} warning{'s' if len(warnings) > 1 else ''} ({codes})"
