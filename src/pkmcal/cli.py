@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import IO, Annotated, Any, Literal
+from typing import IO, TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 import typer
@@ -21,6 +21,9 @@ from rich.table import Table
 
 from pkmcal.errors import PkmcalError
 from pkmcal.robots import Kind, Robot, RobotModel, get_kind, kinds
+
+if TYPE_CHECKING:
+    from pkmcal.identification.result import CalibrationRecord, Provenance
 
 app = typer.Typer(
     name="pkmcal",
@@ -212,31 +215,6 @@ def _model(robot: Robot, model: str) -> RobotModel:
     return kind.model(robot, model)
 
 
-def _read_calibration_file(path: Path) -> dict[str, Any]:
-    """The JSON object of a calibration file, or a clear error naming the file."""
-    import json
-
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise PkmcalError(f"cannot read calibration file {path}: {exc.strerror or exc}") from exc
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = raw[: exc.start].count(b"\n") + 1
-        raise PkmcalError(
-            f"calibration file {path}, line {line}: byte 0x{raw[exc.start]:02x} is not UTF-8 text; "
-            "a calibration file is the UTF-8 JSON that pkmcal identify writes"
-        ) from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise PkmcalError(f"calibration file {path} is not valid JSON: {exc}") from exc
-    if not isinstance(data, dict):
-        raise PkmcalError(f"calibration file {path} must hold a JSON object")
-    return data
-
-
 def _command_record() -> dict[str, Any]:
     """Provenance written into every output file: version, command line and creation time (UTC)."""
     from datetime import UTC, datetime
@@ -248,6 +226,20 @@ def _command_record() -> dict[str, Any]:
         "command": ["pkmcal", *sys.argv[1:]],
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
     }
+
+
+def _with_command(provenance: Provenance) -> Provenance:
+    """``provenance`` with this command's version, command line and creation time
+    (:func:`_command_record`)."""
+    from dataclasses import replace
+
+    cmd = _command_record()
+    return replace(
+        provenance,
+        pkmcal_version=cmd["pkmcal_version"],
+        command=tuple(cmd["command"]),
+        created=cmd["created"],
+    )
 
 
 @app.command()
@@ -468,10 +460,14 @@ def identify_cmd(
     ] = False,
 ) -> None:
     """Identify the robot's errors from measurements and write a calibration file."""
+    from dataclasses import replace
+
     from pkmcal.identification import workflow
     from pkmcal.identification.problem import fit_rigid
-    from pkmcal.identification.registration import registration_info, rigid_fit_covariance
-    from pkmcal.io.files import check_paths, output_batch, write_json
+    from pkmcal.identification.registration import rigid_fit_covariance
+    from pkmcal.identification.result import RegistrationRecord
+    from pkmcal.io.calibration_file import save_calibration
+    from pkmcal.io.files import check_paths, output_batch
     from pkmcal.io.measurements import read_measurements, read_registration
     from pkmcal.io.robot_file import load_robot
 
@@ -492,7 +488,7 @@ def identify_cmd(
     joints = _model(nominal, model).joints
     meas = read_measurements(measurements, joints)
     reg = None
-    reg_info: dict[str, Any] | None = None
+    reg_record: RegistrationRecord | None = None
     if registration is not None:
         base_pts, tracker_pts = read_registration(registration)
         try:
@@ -501,14 +497,14 @@ def identify_cmd(
             reg_cov = rigid_fit_covariance(base_pts, tracker_pts, reg, res)
         except PkmcalError as exc:
             raise PkmcalError(f"{registration}: {exc}") from exc
-        reg_info = {
-            "file": str(registration),
-            "points": int(res.size),
-            "residual_rms_mm": float(np.sqrt(np.mean(res**2))),
-            "residual_max_mm": float(np.max(res)),
-            "residuals_mm": res.tolist(),
-            **registration_info(reg_cov),
-        }
+        reg_record = RegistrationRecord(
+            file=str(registration),
+            points=int(res.size),
+            residual_rms_mm=float(np.sqrt(np.mean(res**2))),
+            residual_max_mm=float(np.max(res)),
+            residuals_mm=res,
+            covariance=reg_cov,
+        )
     with _progress_bar(f"identifying from {meas.n_poses} poses", meas.n_poses >= 2000) as progress:
         cal = workflow.identify(
             nominal,
@@ -528,12 +524,12 @@ def identify_cmd(
             max_evaluations=max_evaluations,
             progress=progress,
         )
-    info = dict(cal.info) | _command_record()
-    if reg_info is not None:
-        info["registration"] = reg_info
-    warnings = list(info.get("warnings") or [])
+    if cal.record is None:
+        raise PkmcalError("identify returned a calibration without its record")  # identify always records
+    record = replace(cal.record, provenance=_with_command(cal.record.provenance), registration=reg_record)
+    warnings = record.warnings or ()
     if strict and warnings:
-        _print_calibration(info, None)
+        _print_calibration(record, None)
         err_console.print(
             f"[bold red]strict:[/bold red] {len(warnings)} warning(s); nothing written", highlight=False
         )
@@ -542,15 +538,15 @@ def identify_cmd(
     if report is not None:
         from pkmcal.report import render_report
 
-        html = render_report(info)
+        html = render_report(record)
     with output_batch() as batch:
-        write_json(batch.stage(out), info)
+        save_calibration(record, batch.stage(out))
         if report is not None and html is not None:
             from pkmcal.io.files import write_with
 
             text = html
             write_with(batch.stage(report), lambda fh: _write_text(fh, text))
-    _print_calibration(info, out, report)
+    _print_calibration(record, out, report)
 
 
 def _write_text(fh: IO[Any], text: str) -> None:
@@ -564,45 +560,43 @@ def report_cmd(
 ) -> None:
     """Write a self-contained HTML report of a calibration file."""
 
+    from pkmcal.io.calibration_file import read_calibration, read_calibration_json
     from pkmcal.io.files import check_paths
     from pkmcal.report import write_report
 
     check_paths({"calibration": calibration}, {"--out": out})
-    data = _read_calibration_file(calibration)
+    data = read_calibration_json(calibration)
     try:
-        write_report(data, out)
+        write_report(read_calibration(data), out)
     except PkmcalError as exc:
         raise PkmcalError(f"{calibration}: {exc}") from exc
     console.print(f"wrote {out}", highlight=False)
 
 
-def _print_calibration(info: dict[str, Any], out: Path | None, report: Path | None = None) -> None:
-    mode = "positions only" if info["position_only"] else "full pose"
-    if info.get("measured") == "targets":
+def _print_calibration(rec: CalibrationRecord, out: Path | None, report: Path | None = None) -> None:
+    meas, ident = rec.measurement, rec.identifiability
+    mode = "positions only" if meas.position_only else "full pose"
+    if meas.measured == "targets":
         mode = "plate targets"
-    params = info["parameters"]
-    # One status per parameter (docs/formats.md); files written before 0.2 have none: derive it.
-    status = {
-        p["name"]: p.get("status") or ("identified" if p["std"] is not None else "absorbed") for p in params
-    }
+    params = rec.parameters
+    # One status per parameter (docs/formats.md); files written before 0.2 have none: derived.
+    status = {p.name: p.resolved_status for p in params}
     counts = {st: sum(1 for v in status.values() if v == st) for st in ("identified", "held", "absorbed")}
     counts["excluded"] = sum(1 for v in status.values() if v == "excluded")
     console.print(
-        f"[bold]{info['model']} model[/bold], {info['method']}, {mode}, {info['n_poses']} poses: "
-        f"rank {info['rank']} of {info['n_parameters']} "
+        f"[bold]{rec.model} model[/bold], {rec.method}, {mode}, {meas.n_poses} poses: "
+        f"rank {ident.rank} of {ident.n_parameters} "
         f"({', '.join(f'{n} {st}' for st, n in counts.items() if n)}), "
-        f"condition number {info['condition_number']:.3g}, sigma0 {info['sigma0']:.3g}",
+        f"condition number {ident.condition_number:.3g}, sigma0 {rec.sigma0:.3g}",
         highlight=False,
     )
     table = Table(title="identified parameters (each stands for the combination shown, if any)")
     for col in ("parameter", "value", "std", "unit", "identified as"):
         table.add_column(col, justify="right" if col in ("value", "std") else "left")
-    combos = info["combinations"]
+    combos = ident.combinations
     for p in params:
-        if status[p["name"]] == "identified" and p["std"] is not None:
-            table.add_row(
-                p["name"], f"{p['value']:.5g}", f"{p['std']:.2g}", p["unit"], combos.get(p["name"], "")
-            )
+        if status[p.name] == "identified" and p.std is not None:
+            table.add_row(p.name, f"{p.value:.5g}", f"{p.std:.2g}", p.unit, combos.get(p.name, ""))
     console.print(table)
     for st, text in (
         ("held", "held at their first-order value (identifiable, but determined worse than 1 mm / 0.1 deg)"),
@@ -612,55 +606,55 @@ def _print_calibration(info: dict[str, Any], out: Path | None, report: Path | No
         names = [n for n, v in status.items() if v == st]
         if names:
             console.print(f"{text}: {', '.join(names)}", highlight=False)
-    for when in ("before", "after"):
-        r = info["residuals"][when]
-        text = (
-            f"residuals {when}: position RMS {r['position_rms_mm']:.4g} mm, max {r['position_max_mm']:.4g} mm"
-        )
-        if "orientation_rms_deg" in r:
-            text += f"; orientation RMS {r['orientation_rms_deg']:.4g} deg,"
-            text += f" max {r['orientation_max_deg']:.4g} deg"
+    for when, r in (("before", rec.residuals.before), ("after", rec.residuals.after)):
+        text = f"residuals {when}: position RMS {r.position_rms_mm:.4g} mm, max {r.position_max_mm:.4g} mm"
+        if r.orientation_rms_deg is not None and r.orientation_max_deg is not None:
+            text += f"; orientation RMS {r.orientation_rms_deg:.4g} deg,"
+            text += f" max {r.orientation_max_deg:.4g} deg"
         console.print(text, highlight=False)
-    if "nonlinear" in info:
-        nl = info["nonlinear"]
-        c = nl["convergence"]
-        console.print(
-            f"nonlinear fit on the exact model: {nl['n_free']} parameters, {c['evaluations']} evaluations in "
-            f"{c['outer_iterations']} round(s), cost {c['cost']:.6g}: {c['message']}",
-            highlight=False,
-        )
-    flagged = info.get("outliers", {}).get("poses", [])
+    nl = rec.nonlinear
+    if nl is not None:
+        text = f"nonlinear fit on the exact model: {nl.n_free} parameters"
+        c = nl.convergence
+        if c is not None:
+            text += f", {c.evaluations} evaluations in {c.outer_iterations} round(s), cost {c.cost:.6g}"
+            text += f": {c.message}"
+        console.print(text, highlight=False)
+    flagged = rec.outliers.poses
     if flagged:
-        mode = info["outliers"]["mode"]
-        listed = ", ".join(f"{o['pose']} ({o['residual_sigma']:.3g} sigma)" for o in flagged)
-        action = {"flag": "kept in the fit", "drop": "left out of the fit", "robust": "down-weighted"}[mode]
-        console.print(f"[bold yellow]outlier poses[/bold yellow] ({action}): {listed}", highlight=False)
-    v = info.get("validation", {})
-    if "achieved_rms_mm" in v:
+        listed = ", ".join(f"{o.pose} ({o.residual_sigma:.3g} sigma)" for o in flagged)
+        action = {"flag": "kept in the fit", "drop": "left out of the fit", "robust": "down-weighted"}
         console.print(
-            f"validation ({v['kind']}, {v['folds']} fold(s), {v['points']} held-out points): achieved RMS "
-            f"{v['achieved_rms_mm']:.4g} mm, predicted {v['predicted_rms_mm']:.4g} mm "
-            f"(ratio {v['ratio']:.3g})",
+            f"[bold yellow]outlier poses[/bold yellow] ({action[rec.outliers.mode]}): {listed}",
             highlight=False,
         )
-    elif "skipped" in v:
-        console.print(f"validation skipped: {v['skipped']}", highlight=False)
-    fe = info.get("frame_estimate")
-    if fe:
+    v = rec.validation
+    if v.scores is not None:
+        sc = v.scores
         console.print(
-            f"base-from-tracker: rotation {np.round(fe['base_from_tracker_rotation_deg'], 5).tolist()} deg, "
-            f"translation {np.round(fe['base_from_tracker_translation_mm'], 4).tolist()} mm ({fe['source']})",
+            f"validation ({v.kind}, {sc.folds} fold(s), {sc.points} held-out points): achieved RMS "
+            f"{sc.achieved_rms_mm:.4g} mm, predicted {sc.predicted_rms_mm:.4g} mm "
+            f"(ratio {sc.ratio:.3g})",
             highlight=False,
         )
-        if fe.get("warning"):
-            console.print(f"[bold yellow]warning:[/bold yellow] {escape(fe['warning'])}", highlight=False)
-    for w in info.get("warnings") or []:
-        console.print(f"[bold yellow]warning:[/bold yellow] {escape(w['message'])}", highlight=False)
+    elif v.skipped_reason is not None:
+        console.print(f"validation skipped: {v.skipped_reason}", highlight=False)
+    fe = rec.frame_estimate
+    if fe is not None:
+        console.print(
+            f"base-from-tracker: rotation {np.round(fe.base_from_tracker_rotation_deg, 5).tolist()} deg, "
+            f"translation {np.round(fe.base_from_tracker_translation_mm, 4).tolist()} mm ({fe.source})",
+            highlight=False,
+        )
+        if fe.warning:
+            console.print(f"[bold yellow]warning:[/bold yellow] {escape(fe.warning)}", highlight=False)
+    for w in rec.warnings or ():
+        console.print(f"[bold yellow]warning:[/bold yellow] {escape(w.message)}", highlight=False)
     if out is not None:
         console.print(f"wrote {out}" + ("" if report is None else f" and {report}"), highlight=False)
-    if info.get("verdict"):
-        style = "green" if str(info["verdict"]).startswith("ok") else "yellow"
-        console.print(f"[bold {style}]verdict:[/bold {style}] {escape(info['verdict'])}", highlight=False)
+    if rec.verdict:
+        style = "green" if rec.verdict.startswith("ok") else "yellow"
+        console.print(f"[bold {style}]verdict:[/bold {style}] {escape(rec.verdict)}", highlight=False)
 
 
 @app.command()
@@ -690,7 +684,8 @@ def compensate(
 ) -> None:
     """Corrected joints for TCP targets (the robot file's tool: a tool change needs no new calibration)."""
 
-    from pkmcal.identification.calibration import calibration_from_dict
+    from pkmcal.identification.calibration import calibration_from_model
+    from pkmcal.io.calibration_file import read_calibration_json, read_identified_model
     from pkmcal.io.files import atomic_open, check_paths
     from pkmcal.io.measurements import format_joint_rows, iter_targets, joint_columns
     from pkmcal.io.robot_file import load_robot
@@ -700,14 +695,14 @@ def compensate(
         {"--out": out},
     )
     nominal = load_robot(robot)
-    data = _read_calibration_file(calibration)
-    cal = calibration_from_dict(data, source=str(calibration))
+    identified = read_identified_model(read_calibration_json(calibration), source=str(calibration))
+    cal = calibration_from_model(identified, source=str(calibration))
     cal.check_robot(nominal)
     joints = _model(nominal, cal.model).joints
     if not accept_frame_shift:
         cal.check_frame()  # once, before any target: the refusal names --accept-frame-shift
     kwargs: dict[str, Any] = {"accept_frame_shift": True}  # checked above
-    verdict = str(data.get("verdict") or "")
+    verdict = identified.verdict or ""
     if verdict and not verdict.startswith("ok"):
         err_console.print(
             f"[bold yellow]note:[/bold yellow] {escape(str(calibration))} has the verdict: {escape(verdict)}",

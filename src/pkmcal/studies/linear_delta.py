@@ -26,7 +26,9 @@ from pkmcal.compensation import compensation_accuracy, tcp_standard_deviation
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.calibration import Calibration, Method
 from pkmcal.identification.nonlinear import NOISELESS_SIGMA
+from pkmcal.identification.result import CalibrationRecord
 from pkmcal.identification.workflow import Validation, identify
+from pkmcal.io.calibration_file import write_part
 from pkmcal.params import FloatArray
 from pkmcal.robots import as_model
 from pkmcal.robots import linear_delta as kind
@@ -266,12 +268,34 @@ def _floor_of(strategy: str) -> str:
     return "positions" if strategy.endswith("position_only") or strategy.startswith("classical") else "full"
 
 
+def _record_of(c: Calibration) -> CalibrationRecord:
+    """The record of one of the study's calibrations (``identify`` always makes it)."""
+    if c.record is None:
+        raise PkmcalError("the study needs each calibration's record (made by identify)")
+    return c.record
+
+
 def _ident_block(c: Calibration) -> dict[str, object]:
-    keys = ("model", "method", "position_only", "rank", "n_parameters", "base", "unidentifiable")
-    out = {k: c.info[k] for k in keys}
-    out |= {k: c.info[k] for k in ("combinations", "condition_number", "sigma0", "residuals")}
-    if "nonlinear" in c.info:
-        out["nonlinear"] = c.info["nonlinear"]
+    """One entry of ``summary.json``'s ``identification``: the calibration file's keys of the same names
+    (``residuals`` and ``nonlinear`` as the file writes them: :func:`pkmcal.io.calibration_file.write_part`).
+    """
+    rec = _record_of(c)
+    ident = rec.identifiability
+    out: dict[str, object] = {
+        "model": rec.model,
+        "method": rec.method,
+        "position_only": rec.measurement.position_only,
+        "rank": ident.rank,
+        "n_parameters": ident.n_parameters,
+        "base": list(ident.base),
+        "unidentifiable": list(ident.unidentifiable),
+        "combinations": dict(ident.combinations),
+        "condition_number": ident.condition_number,
+        "sigma0": rec.sigma0,
+        "residuals": write_part(rec.residuals),
+    }
+    if rec.nonlinear is not None:
+        out["nonlinear"] = write_part(rec.nonlinear)
     return out
 
 
@@ -286,13 +310,11 @@ def study_summary(result: LinearDeltaStudyResult) -> dict[str, object]:
     the full-pose floor, or the positions-only floor for the strategies identified from positions).
     """
     cfg = result.config
-    imp = result.calibrations["improved"]
+    imp = _record_of(result.calibrations["improved"])
     lay = linear.COMPLETE_LAYOUT
     true_display = lay.to_display(result.dk_true)
     identified = {
-        p["name"]: {"value": p["value"], "std": p["std"], "unit": p["unit"]}
-        for p in imp.info["parameters"]
-        if p["identifiable"]
+        p.name: {"value": p.value, "std": p.std, "unit": p.unit} for p in imp.parameters if p.identifiable
     }
     return {
         "mechanism": kind.NAME,
@@ -306,9 +328,9 @@ def study_summary(result: LinearDeltaStudyResult) -> dict[str, object]:
             "tool_lengths_mm": list(cfg.tool_lengths),
             "workspace": WORKSPACE,
         },
-        "rank": imp.info["rank"],
-        "base": imp.info["base"],
-        "combinations": imp.info["combinations"],
+        "rank": imp.identifiability.rank,
+        "base": list(imp.identifiability.base),
+        "combinations": dict(imp.identifiability.combinations),
         "identified": identified,
         "true_errors": dict(zip(lay.names, map(float, true_display), strict=True)),
         "identification": {name: _ident_block(c) for name, c in result.calibrations.items()},
