@@ -21,6 +21,7 @@ $(VENV)/.installed-test: $(BIN)/python pyproject.toml
 demo: $(VENV)/.installed
 	$(BIN)/pkmcal reproduce planar --out out/planar
 	$(BIN)/pkmcal reproduce delta --out out/delta
+	$(BIN)/pkmcal reproduce linear-delta --out out/linear-delta
 
 test: $(VENV)/.installed-test
 	$(BIN)/ruff check .
