@@ -26,10 +26,9 @@ nonlinear method. Per mode it records:
   the calibration compensates them (exact method) and the true robot is driven with the result. Achieved:
   RMS of the TCP error norm; predicted: ``sqrt(trace(S_b C S_b^T))`` at the compensated joints from the
   file's covariance (geometry parameters only), plus, in ``tracker-registration``, the registration's own
-  variance at the targets (``pkmcal.identification.registration``: its covariance goes into
-  ``info["registration"]`` as the
-  CLI writes it, the point noise estimated from the 8 points' residuals), as
-  ``pkmcal.studies.rotary_delta.calibration_workspace_error`` does.
+  variance at the targets (``pkmcal.identification.registration``: its covariance goes into the record's
+  ``registration`` as the CLI writes it, the point noise estimated from the 8 points' residuals), as
+  ``pkmcal.identification.calibration.calibration_workspace_error`` does.
   ``ratio`` = pooled achieved RMS / pooled predicted RMS, and the spread of the per-draw ratios. A
   calibration that refuses to compensate in the base frame (``tracker-joint``) is counted and compensated
   with ``accept_frame_shift=True``.
@@ -58,7 +57,7 @@ import json  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 from collections import Counter  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
+from dataclasses import dataclass, field, replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -73,10 +72,10 @@ from pkmcal.identification.calibration import (  # noqa: E402
 )
 from pkmcal.identification.problem import RigidTransform, fit_rigid  # noqa: E402
 from pkmcal.identification.registration import (  # noqa: E402
-    registration_info,
     registration_tcp_variance,
     rigid_fit_covariance,
 )
+from pkmcal.identification.result import RegistrationRecord  # noqa: E402
 from pkmcal.robots.rotary_delta import RotaryDeltaComplete  # noqa: E402
 from pkmcal.robots.rotary_delta import complete as delta  # noqa: E402
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry  # noqa: E402
@@ -218,7 +217,7 @@ def one_draw(
     q_eval = workspace_joints(GEOMETRY, N_EVAL, rng)
     tracker = _tracker(rng) if mode.startswith("tracker") else None
     registration = true_frame = None
-    reg_info: dict[str, Any] | None = None
+    reg_info: RegistrationRecord | None = None
     if tracker is not None:
         R, t = tracker
         true_frame = RigidTransform(R=R.T, t=-R.T @ t)
@@ -226,11 +225,14 @@ def one_draw(
         measured = pts @ R.T + t + rng.normal(size=pts.shape) * registration_noise_mm
         registration, res = fit_rigid(pts, measured)
         # What the CLI records: the registration's covariance, its point noise estimated from the residuals.
-        reg_info = {
-            "points": int(res.size),
-            "residual_rms_mm": float(np.sqrt(np.mean(res**2))),
-            **registration_info(rigid_fit_covariance(pts, measured, registration, res)),
-        }
+        reg_info = RegistrationRecord(
+            file="simulated",
+            points=int(res.size),
+            residual_rms_mm=float(np.sqrt(np.mean(res**2))),
+            residual_max_mm=float(np.max(res)),
+            residuals_mm=res,
+            covariance=rigid_fit_covariance(pts, measured, registration, res),
+        )
     noisy = _measure(mode, dk, q, True, rng, tracker)
     clean = _measure(mode, dk, q, False, rng, tracker)
     sig: dict[str, Any] = {"sigma_mm": NOISE_MM, "sigma_deg": NOISE_DEG}
@@ -241,8 +243,8 @@ def one_draw(
         **sig,
         **_frame_kwargs(mode, registration),
     )
-    if reg_info is not None and mode == "tracker-registration":
-        cal.info["registration"] = reg_info
+    if reg_info is not None and mode == "tracker-registration" and cal.record is not None:
+        cal = replace(cal, record=replace(cal.record, registration=reg_info))
     # Two references, both without noise and with the exact registration, the same free set, and the
     # held parameters (a) at the values this calibration holds them at, (b) at their noiseless first-order
     # values (the same first-order base as this calibration).
