@@ -744,6 +744,39 @@ def _failing_rows(
     return "; ".join(bad)
 
 
+def _write_study(
+    out: Path,
+    summary: dict[str, Any],
+    result: Any,
+    measured_h: float,
+    robot: str,
+    point: str,
+    area: str,
+    tool: str,
+) -> list[str]:
+    """The figures of a Delta-like study (``result.errors[h][strategy]``, ``result.targets[h]``,
+    ``result.floor[h]``) and its ``summary.json`` (with the figure names) in ``out``."""
+    from pkmcal.io.files import ensure_dir, write_json
+    from pkmcal.plots import error_histogram_figure, save_figure, workspace_error_figure
+
+    ensure_dir(out)
+    figures = []
+    for h, per in result.errors.items():
+        name = f"workspace_h{h:g}.png"
+        measured = f" (the measured {tool})" if h == measured_h else ""
+        title = f"{robot}, {point} error over the {area}, {tool} h = {h:g} mm{measured}"
+        save_figure(workspace_error_figure(result.targets[h], per, title), out / name)
+        figures.append(name)
+    hist = {f"h = {h:g} mm": per for h, per in result.errors.items()}
+    floors = {f"h = {h:g} mm": float(np.max(f["full"])) for h, f in result.floor.items()}
+    title = f"{robot}, {point} error after compensation (floor: full-pose nonlinear identification)"
+    save_figure(error_histogram_figure(hist, title, floors), out / "histograms.png")
+    figures.append("histograms.png")
+    summary["figures"] = figures
+    write_json(out / "summary.json", summary)
+    return figures
+
+
 @reproduce_app.command("delta")
 def reproduce_delta(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/delta"),
@@ -755,8 +788,6 @@ def reproduce_delta(
     errors_deg: Annotated[float, typer.Option(help="Std of the actuator rotation errors (deg).")] = 0.03,
 ) -> None:
     """The paper's comparison on the Delta: no, classical and improved calibration at several tools."""
-    from pkmcal.io.files import ensure_dir, write_json
-    from pkmcal.plots import error_histogram_figure, save_figure, workspace_error_figure
     from pkmcal.studies.rotary_delta import DeltaStudyConfig, run_delta_study, study_summary
 
     cfg = DeltaStudyConfig(
@@ -770,21 +801,7 @@ def reproduce_delta(
     with console.status("simulating, identifying and evaluating the Delta..."):
         result = run_delta_study(cfg)
     summary = study_summary(result)
-    ensure_dir(out)
-    figures = []
-    for h, per in result.errors.items():
-        name = f"workspace_h{h:g}.png"
-        measured = " (the measured tool)" if h == -cfg.geometry.tcp[2] else ""
-        title = f"Delta, TCP error over the workspace, tool h = {h:g} mm{measured}"
-        save_figure(workspace_error_figure(result.targets[h], per, title), out / name)
-        figures.append(name)
-    hist = {f"h = {h:g} mm": per for h, per in result.errors.items()}
-    floors = {f"h = {h:g} mm": float(np.max(f["full"])) for h, f in result.floor.items()}
-    title = "Delta, TCP error after compensation (floor: full-pose nonlinear identification)"
-    save_figure(error_histogram_figure(hist, title, floors), out / "histograms.png")
-    figures.append("histograms.png")
-    summary["figures"] = figures
-    write_json(out / "summary.json", summary)
+    figures = _write_study(out, summary, result, -cfg.geometry.tcp[2], "Delta", "TCP", "workspace", "tool")
     _print_evaluation(summary)
     console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
 
@@ -806,8 +823,6 @@ def reproduce_linear_delta(
 ) -> None:
     """The same comparison on a linear Delta (a 3D printer): no, classical and complete calibration at
     several nozzle offsets."""
-    from pkmcal.io.files import ensure_dir, write_json
-    from pkmcal.plots import error_histogram_figure, save_figure, workspace_error_figure
     from pkmcal.studies.linear_delta import LinearDeltaStudyConfig, run_linear_delta_study, study_summary
 
     cfg = LinearDeltaStudyConfig(
@@ -822,21 +837,9 @@ def reproduce_linear_delta(
     with console.status("simulating, identifying and evaluating the linear Delta..."):
         result = run_linear_delta_study(cfg)
     summary = study_summary(result)
-    ensure_dir(out)
-    figures = []
-    for h, per in result.errors.items():
-        name = f"workspace_h{h:g}.png"
-        measured = " (the measured nozzle)" if h == cfg.measured_h else ""
-        title = f"Linear Delta, nozzle error over the print area, nozzle h = {h:g} mm{measured}"
-        save_figure(workspace_error_figure(result.targets[h], per, title), out / name)
-        figures.append(name)
-    hist = {f"h = {h:g} mm": per for h, per in result.errors.items()}
-    floors = {f"h = {h:g} mm": float(np.max(f["full"])) for h, f in result.floor.items()}
-    title = "Linear Delta, nozzle error after compensation (floor: full-pose nonlinear identification)"
-    save_figure(error_histogram_figure(hist, title, floors), out / "histograms.png")
-    figures.append("histograms.png")
-    summary["figures"] = figures
-    write_json(out / "summary.json", summary)
+    figures = _write_study(
+        out, summary, result, cfg.measured_h, "Linear Delta", "nozzle", "print area", "nozzle"
+    )
     _print_evaluation(summary, "nozzle")
     console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
 

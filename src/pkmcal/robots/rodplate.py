@@ -44,6 +44,18 @@ def plate_points(C: FloatArray, R: FloatArray, b: FloatArray, t: FloatArray) -> 
     return C[:, None, :] + np.matmul(b - t, np.swapaxes(R, -1, -2))
 
 
+def rod_closure(
+    A: FloatArray, C: FloatArray, R: FloatArray, b: FloatArray, t: FloatArray, lengths: FloatArray
+) -> FloatArray:
+    """``|A B| - l`` (mm) of each rod, shape (N, m).
+
+    Base ends ``A`` (N, m, 3); the plate at ``C`` (N, 3), ``R`` (N, 3, 3) with plate ends ``b`` (m, 3) and
+    tool ``t`` (3,) (see :func:`plate_points`); rod lengths ``lengths`` (m,).
+    """
+    out: FloatArray = np.linalg.norm(plate_points(C, R, b, t) - A, axis=-1) - lengths
+    return out
+
+
 def pose_jacobian(A: FloatArray, B: FloatArray, C: FloatArray) -> FloatArray:
     """``J_X = df/dX`` of the rod equations, eq. (18): rows ``[e_k^T, ((B_k - C) x e_k)^T]``.
 

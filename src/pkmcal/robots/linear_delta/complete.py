@@ -804,9 +804,7 @@ def rod_closure(
     """``|A_ij B_ij| - l_ij`` (mm) for each rod at joints ``q`` and effector pose ``pose``, shape (N, 6)."""
     p = parts(geometry, dk)
     A, _ = rod_ends(as_points(q, "joints q"), p)
-    B = rodplate.plate_points(pose.tcp, pose.R, p.b, p.tool)
-    out: FloatArray = np.linalg.norm(B - A, axis=-1) - p.lengths
-    return out
+    return rodplate.rod_closure(A, pose.tcp, pose.R, p.b, p.tool, p.lengths)
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -118,9 +118,7 @@ class RotaryDeltaComplete(_RotaryDelta):
         """``|A_ij B_ij| - l_ij`` of the six rods, shape (N, 6) (mm)."""
         p = complete.parts(self.geometry, dk)
         A, _ = complete.rod_ends(as_points(q, "joints q"), p)
-        B = rodplate.plate_points(pose.tcp, pose.R, p.b, p.tool)
-        out: FloatArray = np.linalg.norm(B - A, axis=-1) - p.lengths
-        return out
+        return rodplate.rod_closure(A, pose.tcp, pose.R, p.b, p.tool, p.lengths)
 
     def inverse_joints(
         self, x: ArrayLike, dk: ArrayLike | None = None, *, q_start: ArrayLike | None = None
