@@ -591,9 +591,10 @@ def _tcp_section(rec: CalibrationRecord) -> str:
         ["after compensation (predicted 1 σ)", float(np.sqrt(np.mean(after**2))), float(np.max(after))],
     ]
     text = (
-        f"<p>{WORKSPACE_REPORT_POSES} targets spread over the workspace (joints uniform in −45…30 deg, "
-        "within the robot's joint limits if it has them, away from singularities; the same targets in every "
-        "report) "
+        f"<p>{WORKSPACE_REPORT_POSES} targets spread over the workspace (drawn by the robot kind's "
+        "workspace sampler: for the rotary Delta joints uniform in −45…30 deg, for the linear Delta the "
+        "print cylinder; within the robot's joint limits if it has them, away from singularities; the same "
+        "targets in every report) "
         "with the tool of the robot file. "
         "<b>Before</b>: the distance between each target and where the robot, as this calibration "
         "identified it, puts its TCP when driven with the nominal joints of the target (no compensation). "
@@ -610,9 +611,9 @@ def _tcp_section(rec: CalibrationRecord) -> str:
     ratio = scores.ratio if scores is not None else None
     if ratio is not None and math.isfinite(ratio) and ratio > _CONSISTENT_MAX:
         inconsistent.append(f"held-out poses are predicted {ratio:.3g} times worse than promised")
-    if rec.model == "simplified":
+    if rec.model != "complete":  # every other model is a classical virtual-rod model
         caveats.append(
-            "the classical virtual-rod model cannot represent every error of a real Delta: what it cannot "
+            "the classical virtual-rod model cannot represent every error of a real robot: what it cannot "
             "represent remains after compensation and is not in this prediction"
         )
     if rec.method == "first-order":
