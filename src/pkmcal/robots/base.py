@@ -108,22 +108,6 @@ class Robot:
             raise PkmcalError(f"the tool must be 3 numbers (mm, plate frame), got {tool!r}")
         return replace(self, tool=(float(t[0]), float(t[1]), float(t[2])))
 
-    def same_robot(self, other: Robot) -> list[str]:
-        """What differs between this robot's nominal geometry and ``other``'s (the tool may differ)."""
-        if other.kind != self.kind:
-            return [f"kind {self.kind!r} in the calibration, {other.kind!r} in the robot file"]
-        a, b = self.geometry, other.geometry
-        if a == b:
-            return []
-        out = []
-        for key in getattr(a, "__dataclass_fields__", {}):
-            if key == "tcp":
-                continue
-            va, vb = getattr(a, key), getattr(b, key)
-            if va != vb:
-                out.append(f"{key} {va!r} in the calibration, {vb!r} in the robot file")
-        return out
-
 
 @dataclass(frozen=True)
 class Pose:
