@@ -26,15 +26,14 @@ from pkmcal.compensation import compensation_accuracy, tcp_standard_deviation
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.calibration import Calibration, Method
 from pkmcal.identification.nonlinear import NOISELESS_SIGMA
-from pkmcal.identification.result import CalibrationRecord
 from pkmcal.identification.workflow import Validation, identify
-from pkmcal.io.calibration_file import write_part
 from pkmcal.params import FloatArray
 from pkmcal.robots import as_model
 from pkmcal.robots import linear_delta as kind
 from pkmcal.robots.base import CompensationMethod, Robot, RobotModel
 from pkmcal.robots.linear_delta import complete as linear
 from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
+from pkmcal.studies.summary import identification_block, record_of, stats_of
 
 #: Strategies compared, in plotting order, named as in :mod:`pkmcal.studies.rotary_delta` so that the
 #: command line's figures and tables apply unchanged. ``classical``: the firmware's 12 virtual-rod errors
@@ -255,48 +254,8 @@ def _floor(
     return out
 
 
-def _stats(err: FloatArray, floor_mm: float) -> dict[str, float | None]:
-    peak = float(np.max(err))
-    return {
-        "max_abs_mm": peak,
-        "rms_mm": float(np.sqrt(np.mean(err**2))),
-        "ratio_to_floor": peak / floor_mm if floor_mm > 0 else None,
-    }
-
-
 def _floor_of(strategy: str) -> str:
     return "positions" if strategy.endswith("position_only") or strategy.startswith("classical") else "full"
-
-
-def _record_of(c: Calibration) -> CalibrationRecord:
-    """The record of one of the study's calibrations (``identify`` always makes it)."""
-    if c.record is None:
-        raise PkmcalError("the study needs each calibration's record (made by identify)")
-    return c.record
-
-
-def _ident_block(c: Calibration) -> dict[str, object]:
-    """One entry of ``summary.json``'s ``identification``: the calibration file's keys of the same names
-    (``residuals`` and ``nonlinear`` as the file writes them: :func:`pkmcal.io.calibration_file.write_part`).
-    """
-    rec = _record_of(c)
-    ident = rec.identifiability
-    out: dict[str, object] = {
-        "model": rec.model,
-        "method": rec.method,
-        "position_only": rec.measurement.position_only,
-        "rank": ident.rank,
-        "n_parameters": ident.n_parameters,
-        "base": list(ident.base),
-        "unidentifiable": list(ident.unidentifiable),
-        "combinations": dict(ident.combinations),
-        "condition_number": ident.condition_number,
-        "sigma0": rec.sigma0,
-        "residuals": write_part(rec.residuals),
-    }
-    if rec.nonlinear is not None:
-        out["nonlinear"] = write_part(rec.nonlinear)
-    return out
 
 
 def _h_key(h: float) -> str:
@@ -310,7 +269,7 @@ def study_summary(result: LinearDeltaStudyResult) -> dict[str, object]:
     the full-pose floor, or the positions-only floor for the strategies identified from positions).
     """
     cfg = result.config
-    imp = _record_of(result.calibrations["improved"])
+    imp = record_of(result.calibrations["improved"])
     lay = linear.COMPLETE_LAYOUT
     true_display = lay.to_display(result.dk_true)
     identified = {
@@ -333,7 +292,7 @@ def study_summary(result: LinearDeltaStudyResult) -> dict[str, object]:
         "combinations": dict(imp.identifiability.combinations),
         "identified": identified,
         "true_errors": dict(zip(lay.names, map(float, true_display), strict=True)),
-        "identification": {name: _ident_block(c) for name, c in result.calibrations.items()},
+        "identification": {name: identification_block(c) for name, c in result.calibrations.items()},
         "compensation": result.compensation,
         "floor_mm": {_h_key(h): float(np.max(f["full"])) for h, f in result.floor.items()},
         "floor_position_only_mm": {_h_key(h): float(np.max(f["positions"])) for h, f in result.floor.items()},
@@ -342,7 +301,7 @@ def study_summary(result: LinearDeltaStudyResult) -> dict[str, object]:
             _h_key(h): float(np.max(f["positions_crb"])) for h, f in result.floor.items()
         },
         "evaluation": {
-            _h_key(h): {s: _stats(e, float(np.max(result.floor[h][_floor_of(s)]))) for s, e in per.items()}
+            _h_key(h): {s: stats_of(e, float(np.max(result.floor[h][_floor_of(s)]))) for s, e in per.items()}
             for h, per in result.errors.items()
         },
     }

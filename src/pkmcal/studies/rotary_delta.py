@@ -16,14 +16,13 @@ from pkmcal.identification.calibration import Calibration, CompensationMethod, M
 from pkmcal.identification.calibration import WorkspaceError as WorkspaceError
 from pkmcal.identification.calibration import calibration_workspace_error as calibration_workspace_error
 from pkmcal.identification.nonlinear import NOISELESS_SIGMA
-from pkmcal.identification.result import CalibrationRecord
 from pkmcal.identification.workflow import Validation, identify
-from pkmcal.io.calibration_file import write_part
 from pkmcal.params import FloatArray
 from pkmcal.robots.rotary_delta import RotaryDeltaComplete
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
+from pkmcal.studies.summary import identification_block, record_of, stats_of
 
 #: Strategies compared, in plotting order. ``improved*``: the paper's method (first-order identification,
 #: approximated compensation); ``nonlinear*``: nonlinear identification and exact compensation.
@@ -174,54 +173,14 @@ def run_delta_study(config: DeltaStudyConfig | None = None) -> DeltaStudyResult:
     )
 
 
-def _stats(err: FloatArray, floor_mm: float) -> dict[str, float | None]:
-    peak = float(np.max(err))
-    return {
-        "max_abs_mm": peak,
-        "rms_mm": float(np.sqrt(np.mean(err**2))),
-        "ratio_to_floor": peak / floor_mm if floor_mm > 0 else None,
-    }
-
-
 def _floor_of(strategy: str) -> str:
     return "positions" if strategy.endswith("position_only") or strategy == "classical" else "full"
-
-
-def _record_of(c: Calibration) -> CalibrationRecord:
-    """The record of one of the study's calibrations (``identify`` always makes it)."""
-    if c.record is None:
-        raise PkmcalError("the study needs each calibration's record (made by identify)")
-    return c.record
-
-
-def _ident_block(c: Calibration) -> dict[str, object]:
-    """One entry of ``summary.json``'s ``identification``: the calibration file's keys of the same names
-    (``residuals`` and ``nonlinear`` as the file writes them: :func:`pkmcal.io.calibration_file.write_part`).
-    """
-    rec = _record_of(c)
-    ident = rec.identifiability
-    out: dict[str, object] = {
-        "model": rec.model,
-        "method": rec.method,
-        "position_only": rec.measurement.position_only,
-        "rank": ident.rank,
-        "n_parameters": ident.n_parameters,
-        "base": list(ident.base),
-        "unidentifiable": list(ident.unidentifiable),
-        "combinations": dict(ident.combinations),
-        "condition_number": ident.condition_number,
-        "sigma0": rec.sigma0,
-        "residuals": write_part(rec.residuals),
-    }
-    if rec.nonlinear is not None:
-        out["nonlinear"] = write_part(rec.nonlinear)
-    return out
 
 
 def study_summary(result: DeltaStudyResult) -> dict[str, object]:
     """The ``summary.json`` of ``pkmcal reproduce delta`` (see ``docs/formats.md``)."""
     cfg = result.config
-    imp = _record_of(result.calibrations["improved"])
+    imp = record_of(result.calibrations["improved"])
     lay = delta.COMPLETE_LAYOUT
     true_display = lay.to_display(result.dk_true)
     identified = {
@@ -244,7 +203,7 @@ def study_summary(result: DeltaStudyResult) -> dict[str, object]:
         "combinations": dict(imp.identifiability.combinations),
         "identified": identified,
         "true_errors": dict(zip(lay.names, map(float, true_display), strict=True)),
-        "identification": {name: _ident_block(c) for name, c in result.calibrations.items()},
+        "identification": {name: identification_block(c) for name, c in result.calibrations.items()},
         "compensation": result.compensation,
         "floor_mm": {f"{h:g}": float(np.max(f["full"])) for h, f in result.floor.items()},
         "floor_position_only_mm": {f"{h:g}": float(np.max(f["positions"])) for h, f in result.floor.items()},
@@ -253,7 +212,7 @@ def study_summary(result: DeltaStudyResult) -> dict[str, object]:
             f"{h:g}": float(np.max(f["positions_crb"])) for h, f in result.floor.items()
         },
         "evaluation": {
-            f"{h:g}": {s: _stats(e, float(np.max(result.floor[h][_floor_of(s)]))) for s, e in per.items()}
+            f"{h:g}": {s: stats_of(e, float(np.max(result.floor[h][_floor_of(s)]))) for s, e in per.items()}
             for h, per in result.errors.items()
         },
     }
