@@ -982,6 +982,7 @@ from pkmcal.cli import firmware as _firmware  # noqa: E402, F401  (import, expor
 from pkmcal.cli import gcode as _gcode  # noqa: E402, F401  (filter-gcode)
 from pkmcal.cli import plan as _plan  # noqa: E402, F401  (plan)
 from pkmcal.cli import printer as _printer  # noqa: E402, F401  (reproduce printer)
+from pkmcal.cli import study as _study  # noqa: E402, F401  (study montecarlo)
 
 # (end of the submodule imports)
 
