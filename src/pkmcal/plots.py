@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from pkmcal.io.files import write_with
 from pkmcal.params import FloatArray
@@ -209,4 +211,65 @@ def error_histogram_figure(
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=min(3, len(labels)), fontsize=9.5)
     fig.suptitle(title, fontsize=12)
+    return fig
+
+
+def how_many_figure(
+    poses: FloatArray,
+    rms_mm: FloatArray,
+    max_mm: FloatArray,
+    *,
+    chosen_poses: int,
+    chosen_rms_mm: float,
+    chosen_max_mm: float,
+    bound_rms_mm: float | None = None,
+    target_mm: float | None = None,
+    title: str = "",
+) -> Figure:
+    """Predicted TCP accuracy against the number of poses (``pkmcal plan``'s how-many figure).
+
+    Parameters
+    ----------
+    poses : ndarray, shape (K,)
+        Pose counts of the nested plans (the included poses counted).
+    rms_mm, max_mm : ndarray, shape (K,)
+        Their predicted TCP RMS and largest 1-sigma value over the region and tools (mm); ``inf`` or NaN
+        below full rank (not drawn).
+    chosen_poses : int
+        Poses of the plan (with the included ones).
+    chosen_rms_mm, chosen_max_mm : float
+        Its prediction (mm).
+    bound_rms_mm : float, optional
+        The relaxed bound at ``chosen_poses``: the RMS below which no plan of that size from the pool can
+        go (mm).
+    target_mm : float, optional
+        The requested accuracy (mm), drawn as a horizontal line.
+    title : str
+    """
+    n = np.asarray(poses, dtype=float)
+    rms = np.asarray(rms_mm, dtype=float)
+    mx = np.asarray(max_mm, dtype=float)
+    fig, ax = plt.subplots(figsize=(7.0, 4.4), layout="constrained")
+    for y, label, ls in ((rms, "RMS", "-"), (mx, "max (1 sigma)", "--")):
+        ok = np.isfinite(y) & (y > 0)
+        ax.plot(n[ok], y[ok], ls=ls, marker=".", color="tab:blue", lw=1.6,
+                label=f"greedy nested plans, {label}")  # fmt: skip
+    ax.plot([chosen_poses], [chosen_rms_mm], "o", color="tab:green", ms=8,
+            label=f"the plan: {chosen_poses} poses, RMS {chosen_rms_mm:.3g} mm")  # fmt: skip
+    ax.plot([chosen_poses], [chosen_max_mm], "s", color="tab:green", ms=7, mfc="none",
+            label=f"the plan, max {chosen_max_mm:.3g} mm")  # fmt: skip
+    if bound_rms_mm is not None and math.isfinite(bound_rms_mm) and bound_rms_mm > 0:
+        ax.plot([chosen_poses], [bound_rms_mm], "v", color="tab:red", ms=8,
+                label=f"relaxed bound at {chosen_poses} poses: RMS {bound_rms_mm:.3g} mm")  # fmt: skip
+    if target_mm is not None:
+        ax.axhline(target_mm, color="0.3", ls=":", lw=1.4, label=f"target {target_mm:g} mm")
+    ax.axvline(chosen_poses, color="tab:green", lw=0.8, alpha=0.5)
+    ax.set_yscale("log")
+    ax.set_xlabel("number of poses measured")
+    ax.set_ylabel("predicted TCP error after compensation (mm, log scale)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.legend(loc="best", fontsize=8.5)
+    if title:
+        ax.set_title(title, fontsize=10)
     return fig

@@ -253,7 +253,18 @@ def simulate(
             "Delta of examples/irb360.toml.",
         ),
     ] = None,
-    poses: Annotated[int, typer.Option(help="Number of poses spread over the workspace.")] = 60,
+    poses: Annotated[
+        int | None,
+        typer.Option(help="Number of poses spread over the workspace (default 60; not with --joints)."),
+    ] = None,
+    joints: Annotated[
+        Path | None,
+        typer.Option(
+            "--joints",
+            help="Simulate at the joints of this poses CSV (q1,q2,... in the measurement files' joint "
+            "units, as pkmcal plan writes it; extra columns ignored) instead of random poses.",
+        ),
+    ] = None,
     errors_mm: Annotated[float, typer.Option(help="Std of the length and position errors (mm).")] = 0.3,
     errors_deg: Annotated[float, typer.Option(help="Std of the angular errors (deg).")] = 0.03,
     errors_ratio: Annotated[
@@ -288,8 +299,13 @@ def simulate(
             "simulate --targets is now --plate-targets (names of plate targets); "
             "--targets is the target file of pkmcal compensate"
         )
-    check_paths({"--robot": robot}, {"--out": out, "--truth": truth})
-    if poses < 1:
+    check_paths({"--robot": robot, "--joints": joints}, {"--out": out, "--truth": truth})
+    if poses is not None and joints is not None:
+        raise PkmcalError(
+            "--poses and --joints are exclusive: --joints simulates the poses of its file, --poses draws "
+            "that many random ones"
+        )
+    if poses is not None and poses < 1:
         raise PkmcalError(f"--poses must be >= 1, got {poses}")
     for option, value in (
         ("--errors-mm", errors_mm),
@@ -311,10 +327,22 @@ def simulate(
                 nominal.target(t)
             except PkmcalError as exc:
                 raise PkmcalError(f"--plate-targets: {exc}") from exc
-    with _progress_bar(f"simulating {poses} poses", poses >= 10_000) as progress:
+    given = None
+    if joints is not None:
+        # The joint columns of a poses CSV, by the measurement readers' rules (file, row and column named;
+        # extra columns ignored). To move to pkmcal.io.measurements as read_joints (not this file's).
+        from pkmcal.io import measurements as mio
+
+        j = mio._joints(truth_model.joints)
+        table = mio._data_table(joints)
+        shown = mio._columns(joints, table.header, table.data, j.names, rows=table.rows, units=j.units)
+        mio._check_degrees(joints, shown, j)
+        given = mio._internal(shown, j)
+    n_poses = (60 if poses is None else poses) if given is None else given.shape[0]
+    with _progress_bar(f"simulating {n_poses} poses", n_poses >= 10_000) as progress:
         half = (lambda f: progress(0.5 * f)) if progress else None
         rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
-        q = simulation.workspace_joints(truth_model, poses, rng, progress=half)
+        q = simulation.workspace_joints(truth_model, n_poses, rng, progress=half) if given is None else given
         meas = simulation.simulate_measurements(
             nominal,
             dk,
@@ -334,7 +362,8 @@ def simulate(
         "model": truth_model.model,
         "seed": seed,
         "robot": robot_to_dict(nominal),
-        "poses": poses,
+        "poses": n_poses,
+        "joints": None if joints is None else str(joints),
         "errors_std": errors_std,
         "noise": {"mm": noise_mm, "deg": noise_deg},
         "position_only": position_only,
@@ -349,7 +378,9 @@ def simulate(
         if truth is not None:
             write_json(batch.stage(truth), record)
     console.print(
-        f"wrote {poses} poses to {out}" + ("" if truth is None else f" and the errors to {truth}"),
+        f"wrote {n_poses} poses to {out}"
+        + ("" if joints is None else f" (the joints of {joints})")
+        + ("" if truth is None else f" and the errors to {truth}"),
         highlight=False,
     )
 

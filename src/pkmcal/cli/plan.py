@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 import typer
@@ -17,6 +17,9 @@ from rich.table import Table
 
 from pkmcal.cli import _command_record, _finite, _model, _names, app, console, err_console
 from pkmcal.errors import PkmcalError
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 def _tools(items: list[str] | None) -> list[list[float]]:
@@ -127,15 +130,17 @@ def plan_cmd(
     from pkmcal.io.robot_file import load_robot
     from pkmcal.planning import Measured, accuracy_curve, how_many, plan_poses, prepare
     from pkmcal.planning.criteria import DEFAULT_ERROR_SIZES
+    from pkmcal.plots import save_figure
 
     summary = out.with_suffix(".json")
     if summary == out:
         raise PkmcalError(
             f"--out {out}: give the poses CSV a name not ending in .json (the summary is {summary})"
         )
+    figure = out.with_name(out.stem + "_how_many.png")
     check_paths(
         {"--robot": robot, "--include": include, "--from": from_calibration},
-        {"--out": out, "summary": summary},
+        {"--out": out, "summary": summary, "how-many figure": figure},
     )
     if (poses is None) == (target_mm is None):
         raise PkmcalError("give either --poses N or --target-mm X (the accuracy to reach)")
@@ -264,6 +269,7 @@ def plan_cmd(
             "tcp_at_least": plan.tcp_efficiency,
             "d_bound_iterations": None if plan.d_bound is None else plan.d_bound.iterations,
             "tcp_bound_iterations": None if plan.tcp_bound is None else plan.tcp_bound.iterations,
+            "tcp_bound_rms_mm": None if plan.tcp_bound is None else math.sqrt(max(plan.tcp_bound.bound, 0.0)),
         },
         "path": {
             "unit": unit,
@@ -281,13 +287,37 @@ def plan_cmd(
         ],
         **_command_record(),
     }
+    fig = _how_many_figure(record)
     with output_batch() as batch:
         write_joints(batch.stage(out), plan.q, bound.joints)
         write_json(batch.stage(summary), record)
-    _print_plan(record, out, summary)
+        save_figure(fig, batch.stage(figure))
+    _print_plan(record, out, summary, figure)
 
 
-def _print_plan(rec: dict[str, Any], out: Path, summary: Path) -> None:
+def _how_many_figure(rec: dict[str, Any]) -> Figure:
+    """The how-many figure of a plan summary (:func:`pkmcal.plots.how_many_figure`)."""
+    from pkmcal.plots import how_many_figure
+
+    rows = rec["how_many"]
+    nan = float("nan")
+    p = rec["predicted"]
+    n = rec["poses"] + rec["included"]
+    return how_many_figure(
+        np.array([r["poses"] for r in rows], dtype=float),
+        np.array([nan if r["tcp_rms_mm"] is None else r["tcp_rms_mm"] for r in rows]),
+        np.array([nan if r["tcp_max_mm"] is None else r["tcp_max_mm"] for r in rows]),
+        chosen_poses=n,
+        chosen_rms_mm=p["tcp_rms_mm"],
+        chosen_max_mm=p["tcp_max_mm"],
+        bound_rms_mm=rec["efficiency"]["tcp_bound_rms_mm"],
+        target_mm=rec["target_mm"],
+        title=f"{Path(rec['robot']).name}: {rec['kind']} {rec['model']}, {rec['measure']}, "
+        f"{len(rec['tools_mm'])} tool(s), noise {rec['sigma']['mm']:g} mm / {rec['sigma']['deg']:g} deg",
+    )
+
+
+def _print_plan(rec: dict[str, Any], out: Path, summary: Path, figure: Path) -> None:
     p = rec["predicted"]
     console.print(
         f"planned {rec['poses']} poses ({rec['measure']}, {rec['kind']} {rec['model']})"
@@ -323,6 +353,7 @@ def _print_plan(rec: dict[str, Any], out: Path, summary: Path) -> None:
         f"{path['selection_order']:.4g})",
         highlight=False,
     )
+    _print_how_many(rec, figure)
     sizes = p["unseen_error_sizes"]
     for t in p["per_tool"]:
         if t["unseen_rms_mm"] > max(1e-6, 0.1 * t["rms_mm"]):
@@ -333,4 +364,39 @@ def _print_plan(rec: dict[str, Any], out: Path, summary: Path) -> None:
                 "plan removes it; measure full poses or several plate targets",
                 highlight=False,
             )
-    console.print(f"wrote {out} and {summary}", highlight=False)
+    console.print(f"wrote {out}, {summary} and {figure}", highlight=False)
+
+
+#: Rows of the printed how-many table at most (the full table is in the summary's ``how_many``).
+HOW_MANY_ROWS = 12
+
+
+def _print_how_many(rec: dict[str, Any], figure: Path) -> None:
+    """The predicted accuracy against the number of poses, from full rank on (thinned to
+    :data:`HOW_MANY_ROWS` rows)."""
+    rows = [r for r in rec["how_many"] if r["tcp_rms_mm"] is not None]
+    if not rows:
+        return
+    if len(rows) > HOW_MANY_ROWS:
+        keep = np.unique(np.round(np.linspace(0, len(rows) - 1, HOW_MANY_ROWS)).astype(int))
+        rows = [rows[int(k)] for k in keep]
+    table = Table(title=f"how many: the greedy selection's first k poses (figure: {escape(str(figure))})")
+    for col in ("poses", "RMS (mm)", "max (mm)"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(str(r["poses"]), f"{r['tcp_rms_mm']:.4g}", f"{r['tcp_max_mm']:.4g}")
+    n = rec["poses"] + rec["included"]
+    bound = rec["efficiency"]["tcp_bound_rms_mm"]
+    table.add_row(
+        f"{n} (the plan)",
+        f"{rec['predicted']['tcp_rms_mm']:.4g}",
+        f"{rec['predicted']['tcp_max_mm']:.4g}",
+        style="bold",
+    )
+    console.print(table)
+    if bound is not None:
+        console.print(
+            f"no plan of {n} poses from the candidates can predict less than {bound:.4g} mm RMS "
+            "(the relaxed bound)",
+            highlight=False,
+        )
