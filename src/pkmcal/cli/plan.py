@@ -21,6 +21,8 @@ from pkmcal.errors import PkmcalError
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+    from pkmcal.planning.constraints import LineOfSight
+
 
 def _tools(items: list[str] | None) -> list[list[float]]:
     """``--tool x,y,z`` (mm, plate frame), repeated."""
@@ -35,6 +37,40 @@ def _tools(items: list[str] | None) -> list[list[float]]:
             raise PkmcalError(f"--tool must be three numbers x,y,z (mm, plate frame), got {item!r}")
         out.append(values)
     return out
+
+
+def _triple(option: str, text: str, what: str) -> list[float]:
+    """``x,y,z`` of ``option``: three finite numbers."""
+    try:
+        values = [float(p.strip()) for p in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) and abs(v) <= 1e6 for v in values):
+        raise PkmcalError(f"{option} must be three numbers {what}, got {text!r}")
+    return values
+
+
+def _line_of_sight(
+    tracker: str | None, max_incidence_deg: float | None, normal: str | None
+) -> LineOfSight | None:
+    """``--tracker``, ``--max-incidence-deg`` and ``--reflector-normal`` as a line-of-sight constraint."""
+    from pkmcal.planning.constraints import DEFAULT_MAX_INCIDENCE_DEG, LineOfSight
+
+    if tracker is None:
+        for option, value in (("--max-incidence-deg", max_incidence_deg), ("--reflector-normal", normal)):
+            if value is not None:
+                raise PkmcalError(f"{option} goes with --tracker (where the tracker stands)")
+        return None
+    t = _triple("--tracker", tracker, "X,Y,Z (mm, base frame)")
+    a = DEFAULT_MAX_INCIDENCE_DEG if max_incidence_deg is None else max_incidence_deg
+    if not (math.isfinite(a) and 0 < a <= 90):
+        raise PkmcalError(f"--max-incidence-deg must be in (0, 90] deg, got {a}")
+    n = None
+    if normal is not None:
+        n = _triple("--reflector-normal", normal, "nx,ny,nz (plate frame)")
+        if not any(n):
+            raise PkmcalError(f"--reflector-normal must not be 0,0,0, got {normal!r}")
+    return LineOfSight(np.array(t), math.radians(a), None if n is None else np.array(n))
 
 
 def _finite_or_none(v: float) -> float | None:
@@ -114,6 +150,30 @@ def plan_cmd(
     surface_mm: Annotated[
         float, typer.Option(help="Height z of the surface touched with --measure heights (mm).")
     ] = 0.0,
+    tracker: Annotated[
+        str | None,
+        typer.Option(
+            "--tracker",
+            help="Tracker position X,Y,Z (mm, base frame): candidates whose reflector (the TCP, or each "
+            "plate target with --measure targets) it sees at more than --max-incidence-deg from the "
+            "reflector's normal are removed.",
+        ),
+    ] = None,
+    max_incidence_deg: Annotated[
+        float | None,
+        typer.Option(
+            help="Largest incidence angle of the beam on a reflector (deg, from its normal; with --tracker, "
+            "default 30: the usual acceptance half-angle of a retro-reflector)."
+        ),
+    ] = None,
+    reflector_normal: Annotated[
+        str | None,
+        typer.Option(
+            "--reflector-normal",
+            help="The reflectors' normal nx,ny,nz (plate frame; with --tracker). Default: aimed at the "
+            "tracker from the middle of the workspace.",
+        ),
+    ] = None,
     from_calibration: Annotated[
         Path | None,
         typer.Option(
@@ -159,6 +219,9 @@ def plan_cmd(
         raise PkmcalError(f"--candidates must be >= 10, got {candidates}")
     if region_poses < 1:
         raise PkmcalError(f"--region-poses must be >= 1, got {region_poses}")
+    sight = _line_of_sight(tracker, max_incidence_deg, reflector_normal)
+    if sight is not None and measure == "heights":
+        raise PkmcalError("--tracker goes with what a tracker measures: not with --measure heights")
     nominal = load_robot(robot)
     bound = _model(nominal, model)
     names = tuple(_names(plate_targets))
@@ -216,6 +279,7 @@ def plan_cmd(
             rng=rng,
             included_q=included,
             dk=dk,
+            line_of_sight=sight,
         )
     if target_mm is not None:
         with err_console.status(f"finding the fewest poses for {target_mm:g} mm..."):
@@ -244,6 +308,16 @@ def plan_cmd(
         "seed": seed,
         "from_calibration": None if from_calibration is None else str(from_calibration),
         "target_mm": target_mm,
+        "line_of_sight": None
+        if sight is None
+        else {
+            "tracker_mm": [float(v) for v in sight.tracker_mm],
+            "max_incidence_deg": math.degrees(sight.max_incidence_rad),
+            "reflector_normal": [float(v) for v in np.asarray(problem.reflector_normal)],
+            "normal_given": sight.normal is not None,
+            "removed": problem.removed_by_line_of_sight,
+            "kept": int(problem.q.shape[0]),
+        },
         "poses": int(plan.q.shape[0]),
         "included": int(problem.included_q.shape[0]),
         "rank": q.rank,
@@ -326,6 +400,16 @@ def _print_plan(rec: dict[str, Any], out: Path, summary: Path, figure: Path) -> 
         f"(full rank from {rec['greedy_full_rank_poses']} poses; {rec['rows_per_pose']} rows per pose)",
         highlight=False,
     )
+    los = rec.get("line_of_sight")
+    if los is not None:
+        console.print(
+            f"line of sight: tracker at {los['tracker_mm']} mm, reflector normal "
+            f"{[round(v, 4) for v in los['reflector_normal']]} (plate frame"
+            + ("" if los["normal_given"] else ", aimed at the tracker from the middle of the workspace")
+            + f"), at most {los['max_incidence_deg']:g} deg: {los['removed']} of "
+            f"{los['removed'] + los['kept']} candidates removed, {los['kept']} kept",
+            highlight=False,
+        )
     table = Table(title="predicted TCP error after compensation (1 sigma)")
     for col in ("tool (mm)", "RMS (mm)", "max (mm)", "unseen RMS (mm)"):
         table.add_column(col)

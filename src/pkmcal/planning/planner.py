@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray
+from pkmcal.planning.constraints import LineOfSight, line_of_sight_mask, reflector_points
 from pkmcal.planning.criteria import (
     InformationBase,
     Measured,
@@ -71,6 +72,10 @@ class PlanProblem:
     included_q : ndarray, shape (F, n_q)
         Poses already measured (in every plan).
     included_blocks : ndarray, shape (F, r, b)
+    removed_by_line_of_sight : int
+        Candidates removed because the tracker did not see their reflectors (``line_of_sight``).
+    reflector_normal : ndarray, shape (3,) or None
+        The reflectors' normal used for the line of sight (plate frame, unit); ``None`` without one.
     """
 
     model: RobotModel
@@ -82,6 +87,8 @@ class PlanProblem:
     region: Region
     included_q: FloatArray
     included_blocks: FloatArray
+    removed_by_line_of_sight: int = 0
+    reflector_normal: FloatArray | None = None
 
     @property
     def rows_per_pose(self) -> int:
@@ -125,6 +132,7 @@ def prepare(
     included_q: ArrayLike | None = None,
     dk: ArrayLike | None = None,
     error_sizes: dict[str, float] | None = None,
+    line_of_sight: LineOfSight | None = None,
 ) -> PlanProblem:
     """Draw the candidates and the region and compute their rows.
 
@@ -146,6 +154,16 @@ def prepare(
         identifiable base is the nominal robot's either way.
     error_sizes : dict, optional
         Sizes of the errors for the unseen part (:data:`pkmcal.planning.criteria.DEFAULT_ERROR_SIZES`).
+    line_of_sight : LineOfSight, optional
+        The tracker and its acceptance angle: candidates whose reflectors (the TCP, or each measured plate
+        target) it does not see are removed (:func:`pkmcal.planning.constraints.line_of_sight_mask`, at
+        the geometry of ``dk``). Not with heights (touched, not tracked).
+
+    Raises
+    ------
+    PkmcalError
+        If the model does not predict what is measured, a surface is out of reach, or the tracker sees
+        none of the candidates.
     """
     check_measurable(model, measured)
     if candidates < 1 or region_poses < 1:
@@ -157,6 +175,21 @@ def prepare(
         q = q[within_limits(q, model.robot.joint_limits)]
         if q.shape[0] == 0:
             raise PkmcalError("no candidate pose on the surface is within the joint limits")
+    removed, normal = 0, None
+    if line_of_sight is not None:
+        if measured.what == "heights":
+            raise PkmcalError("heights are touched, not measured by a tracker: no line of sight to plan for")
+        points = reflector_points(model, measured.targets)
+        mask, normal = line_of_sight_mask(model, q, line_of_sight, points, dk)
+        removed = int(np.count_nonzero(~mask))
+        if not mask.any():
+            raise PkmcalError(
+                f"the tracker at {np.round(line_of_sight.tracker_mm, 3).tolist()} mm sees none of the "
+                f"{q.shape[0]} candidate poses within {math.degrees(line_of_sight.max_incidence_rad):g} deg "
+                f"of the reflector normal {np.round(normal, 4).tolist()} (plate frame): move the tracker, "
+                "turn the reflector or accept a larger incidence angle"
+            )
+        q = q[mask]
     q_region = sample_joints(model, region_poses, rand)
     tool_list = [model.robot.tool_vector]
     if tools is not None:
@@ -187,6 +220,8 @@ def prepare(
         region=region,
         included_q=inc,
         included_blocks=inc_blocks,
+        removed_by_line_of_sight=removed,
+        reflector_normal=normal,
     )
 
 
