@@ -1,0 +1,208 @@
+"""The lean identification of one Monte-Carlo draw: what ``identify`` computes, without what a study
+does not need.
+
+``pkmcal.identification.workflow.identify`` (validation ``none``) runs an outlier search (two extra
+first-order fits), picks the identifiable base and the nonlinear free set by pivoted QR at every call,
+checks the expected rank, the sanity warnings and builds the record. A study's draws all share the plan,
+the noise model and the nominal robot, so here:
+
+* the base (:func:`structural_base`) is found once, at the nominal robot, by the same first-order
+  identification (:func:`pkmcal.identification.linear.identify_linear`: rank tolerance
+  ``LINEAR_RANK_TOL``, the ``DEFAULT_MAX_STD`` pruning) on the plan's nominal rows;
+* per draw, the first-order step (:func:`first_order`) is identify's: the same rows and residuals
+  (:class:`pkmcal.identification.problem.Problem`, its analytic Jacobian at the nominal robot), the same
+  weighted triangular factor and column-scaled solve on the base;
+* the nonlinear fit (:func:`nonlinear`) is Levenberg-Marquardt on the base from the first-order solution,
+  the others held at zero, with the exact sensitivity at the current geometry and identify's settings
+  (``x_scale="jac"``, tolerances 1e-12).
+
+Departure from ``identify``: it chooses the nonlinear free set again at the solution (numerically
+independent and determined to better than 1 mm / 0.1 deg); here it stays the nominal base. For the rotary
+Delta from full poses the two are the same (42 parameters) and the estimates agree to rounding (tested);
+for the linear Delta the exact model sees a few null directions faintly away from the nominal geometry
+(about 38 free instead of 33, docs/conventions.md), which this fit holds at zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from pkmcal.errors import PkmcalError
+from pkmcal.identification.linear import identify_linear, triangular_factor
+from pkmcal.identification.problem import Problem
+from pkmcal.io.measurements import Measurements
+from pkmcal.params import FloatArray
+from pkmcal.robots import as_model
+from pkmcal.robots.base import Robot
+from pkmcal.rotations import rotation_vector
+
+#: Least-squares tolerances of the nonlinear fit (identify's).
+FIT_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class FitSpec:
+    """One identification of a study: the model, what it uses and its base.
+
+    Attributes
+    ----------
+    model : str
+        The kind's canonical model name.
+    use_orientation : bool
+        Whether measured plate orientations are used.
+    sigma_mm, sigma_rad : float
+        The noise the rows are weighted with (identify's ``sigma_mm`` and ``sigma_deg``).
+    base : tuple of int
+        The identifiable base at the nominal robot (:func:`structural_base`).
+    """
+
+    model: str
+    use_orientation: bool
+    sigma_mm: float
+    sigma_rad: float
+    base: tuple[int, ...]
+
+
+def nominal_measurements(robot: Robot, q: FloatArray, model: str, use_orientation: bool) -> Measurements:
+    """What the nominal robot measures at ``q``: its TCP (and plate orientation), noise-free."""
+    sol = as_model(robot, model).forward_pose(q)
+    return Measurements(
+        q=np.asarray(q, dtype=float).copy(),
+        position=sol.tcp,
+        rotvec=rotation_vector(sol.R) if use_orientation else None,
+        source="nominal",
+    )
+
+
+def structural_base(
+    robot: Robot, q: FloatArray, model: str, use_orientation: bool, sigma_mm: float, sigma_rad: float
+) -> FitSpec:
+    """The base ``identify``'s first-order step finds for measurements at ``q`` of a robot near nominal.
+
+    Raises
+    ------
+    PkmcalError
+        For too few measurements for the base.
+    """
+    meas = nominal_measurements(robot, q, model, use_orientation)
+    prob = Problem(robot, meas, model, use_orientation, None, False, sigma_mm, sigma_rad)
+    zero = np.zeros(prob.layout.size)
+    sig, units, _ = prob.rows()
+    lin = identify_linear(prob.jacobian(zero), prob.residual(zero), prob.layout, sig, units)
+    return FitSpec(
+        model=prob.model,
+        use_orientation=use_orientation,
+        sigma_mm=sigma_mm,
+        sigma_rad=sigma_rad,
+        base=lin.identifiability.base,
+    )
+
+
+def problem_of(robot: Robot, spec: FitSpec, measurements: Measurements) -> Problem:
+    """The identification problem of ``spec`` for ``measurements`` (base frame, no priors)."""
+    return Problem(
+        robot, measurements, spec.model, spec.use_orientation, None, False, spec.sigma_mm, spec.sigma_rad
+    )
+
+
+def first_order(problem: Problem, spec: FitSpec) -> FloatArray:
+    """The paper's single linear step (eq. 26) on the base, at the nominal robot: errors (n,), zero
+    outside the base. The same arithmetic as :func:`pkmcal.identification.linear.identify_linear`."""
+    n = problem.layout.size
+    zero = np.zeros(n)
+    sig, _, _ = problem.rows()
+    Raug = triangular_factor(problem.jacobian(zero), 1.0 / sig, rhs=problem.residual(zero), name="S_G")
+    base = list(spec.base)
+    A = Raug[:, base]
+    cs = np.linalg.norm(A, axis=0)
+    Q, R = np.linalg.qr(A / cs)
+    z = scipy.linalg.solve_triangular(R, Q.T @ Raug[:, n])
+    out = np.zeros(n)
+    out[base] = z / cs
+    return out
+
+
+def nonlinear(
+    problem: Problem, spec: FitSpec, start: FloatArray, max_evaluations: int | None = None
+) -> FloatArray:
+    """The exact model fitted on the base by Levenberg-Marquardt from ``start`` (n,), the other errors held
+    at their value in ``start``; errors (n,).
+
+    Raises
+    ------
+    PkmcalError
+        When the fit does not converge, or a pose cannot be assembled on the way.
+    """
+    sig, _, _ = problem.rows()
+    weight = 1.0 / sig
+    neg_weight = -weight[:, None]
+    idx = list(spec.base)
+    held = np.asarray(start, dtype=float).copy()
+
+    def full(p: FloatArray) -> FloatArray:
+        v = held.copy()
+        v[idx] = p
+        return v
+
+    def fun(p: FloatArray) -> FloatArray:
+        out: FloatArray = problem.residual(full(p)) * weight
+        return out
+
+    def jac(p: FloatArray) -> FloatArray:
+        sub = problem.jacobian(full(p))[:, idx]
+        sub *= neg_weight
+        return sub
+
+    try:
+        res = scipy.optimize.least_squares(
+            fun,
+            held[idx],
+            jac=jac,
+            method="lm",
+            x_scale="jac",
+            xtol=FIT_TOL,
+            ftol=FIT_TOL,
+            gtol=FIT_TOL,
+            max_nfev=max_evaluations,
+        )
+    except PkmcalError as exc:
+        raise PkmcalError(f"nonlinear identification failed: {exc}") from exc
+    if res.status <= 0:
+        raise PkmcalError(
+            f"nonlinear identification did not converge: {res.message} (status {res.status}, "
+            f"{res.nfev} evaluations)"
+        )
+    return full(res.x)
+
+
+def nonlinear_as_identify(problem: Problem, start: FloatArray) -> FloatArray:
+    """The nonlinear fit exactly as ``identify`` runs it, free set chosen again at every geometry
+    (:func:`pkmcal.identification.nonlinear.identify_nonlinear`), from ``start`` (n,); errors (n,).
+
+    Slower than :func:`nonlinear` (two free-set selections and the record's covariances per draw).
+    """
+    from pkmcal.identification.nonlinear import identify_nonlinear
+
+    sig, units, _ = problem.rows()
+    try:
+        res = identify_nonlinear(
+            problem.residual, problem.jacobian, problem.layout, sig, units, start, jacobian_owned=True
+        )
+    except PkmcalError as exc:
+        raise PkmcalError(f"nonlinear identification failed: {exc}") from exc
+    return res.full_vector()
+
+
+__all__ = [
+    "FitSpec",
+    "first_order",
+    "nominal_measurements",
+    "nonlinear",
+    "nonlinear_as_identify",
+    "problem_of",
+    "structural_base",
+]
