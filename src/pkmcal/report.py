@@ -675,6 +675,67 @@ def _tcp_section(rec: CalibrationRecord) -> str:
     return out
 
 
+def _plan_section(rec: CalibrationRecord) -> str:
+    """The plan's prediction beside the calibration's own and the validation, each said for what it is."""
+    p = rec.plan
+    if p is None:
+        return ""
+    ratio = p.ratio
+    rows: list[list[object]] = [
+        [
+            "plan, measured tool",
+            p.predicted_tool_rms_mm,
+            p.predicted_tool_max_mm,
+            f"predicted by the plan at its poses, noise {p.sigma_mm:g} mm / {p.sigma_deg:g} deg",
+        ],
+        [
+            "plan, all its tools",
+            p.predicted_tcp_rms_mm,
+            p.predicted_tcp_max_mm,
+            "the same over the plan's tools",
+        ],
+    ]
+    if p.achieved_tcp_rms_mm is not None:
+        rows.append(
+            [
+                "this calibration, measured tool",
+                p.achieved_tcp_rms_mm,
+                p.achieved_tcp_max_mm,
+                "predicted from its covariance at the poses measured (the section above)"
+                + ("" if ratio is None else f": {ratio:.3g} times the plan's"),
+            ]
+        )
+    sc = rec.validation.scores
+    if sc is not None:
+        rows.append(
+            [
+                "validation, held-out poses",
+                sc.achieved_rms_mm,
+                sc.achieved_max_mm,
+                "measured residuals on poses left out of the fit (noise included): another quantity",
+            ]
+        )
+    if p.poses_match is None:
+        match = "The plan file holds no joints: only the count of poses was compared"
+    else:
+        detail = (
+            ""
+            if p.joint_mismatch is None
+            else f" (largest joint difference {p.joint_mismatch:.3g} {p.joint_unit})"
+        )
+        match = (
+            "The measured poses are the plan's" if p.poses_match else "The measured poses are NOT the plan's"
+        ) + detail
+    text = (
+        f"<p>The measurements followed the plan <code>{_e(p.file)}</code> ({p.poses} poses, "
+        f"{_e(p.measure)}). The plan predicted the TCP error left after compensation over its working "
+        "region; this calibration's covariance predicts the same quantity at the poses actually measured. "
+        "The validation figure is the "
+        f"measured error on held-out poses, which includes the measurement noise. {_e(match)}.</p>"
+    )
+    return text + _table(["TCP error after compensation", "RMS (mm)", "max (mm)", "what it is"], rows)
+
+
 def render_report(calibration: CalibrationRecord | Mapping[str, Any], *, title: str | None = None) -> str:
     """The HTML report of a calibration, as one self-contained document.
 
@@ -755,6 +816,8 @@ def render_report(calibration: CalibrationRecord | Mapping[str, Any], *, title: 
                          "the summary.</p>")  # fmt: skip
         parts.append(_img(_validation_figure(scores), "validation: achieved against predicted error"))
     parts += ["<h2>TCP error over the workspace</h2>", _tcp_section(rec)]
+    if rec.plan is not None:
+        parts += ["<h2>Against the measurement plan</h2>", _plan_section(rec)]
     parts += ["<h2>Parameters</h2>", _parameter_table(rec.parameters)]
     parts += ["<h2>Identifiability</h2>", _identifiability(rec), "<h2>Correlation of the estimates</h2>"]
     cov = rec.covariance

@@ -502,6 +502,15 @@ def identify_cmd(
     ] = 5.0,
     validate: Annotated[str, typer.Option(help="kfold:K, holdout:F or none.")] = "kfold:5",
     report: Annotated[Path | None, typer.Option(help="Also write an HTML report here.")] = None,
+    plan: Annotated[
+        Path | None,
+        typer.Option(
+            "--plan",
+            help="The plan summary (plan.json of pkmcal plan) the measurements followed: its prediction is "
+            "recorded and shown beside the calibration's, with a warning when the poses are not the plan's "
+            "or the accuracy is more than 1.5 times worse.",
+        ),
+    ] = None,
     max_evaluations: Annotated[
         int | None, typer.Option(help="Residual evaluations allowed to each nonlinear run.")
     ] = None,
@@ -543,6 +552,7 @@ def identify_cmd(
             "--heights": heights,
             "--distances": distances,
             "--registration": registration,
+            "--plan": plan,
         },
         {"--out": out, "--report": report},
     )
@@ -622,6 +632,23 @@ def identify_cmd(
     if cal.record is None:
         raise PkmcalError("identify returned a calibration without its record")  # identify always records
     record = replace(cal.record, provenance=_with_command(cal.record.provenance), registration=reg_record)
+    if plan is not None:
+        import json
+
+        from pkmcal.planning.compare import compare_with_plan
+
+        try:
+            plan_data = json.loads(plan.read_text(encoding="utf-8-sig"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise PkmcalError(f"--plan {plan}: not a readable JSON plan summary ({exc})") from None
+        comparison, plan_warnings = compare_with_plan(cal, meas, plan_data, str(plan))
+        every = (*(record.warnings or ()), *plan_warnings)
+        record = replace(
+            record,
+            plan=comparison,
+            warnings=every,
+            verdict=workflow.verdict(every, validated=record.validated),
+        )
     warnings = record.warnings or ()
     if strict and warnings:
         _print_calibration(record, None)
@@ -750,6 +777,10 @@ def _print_calibration(rec: CalibrationRecord, out: Path | None, report: Path | 
         )
     elif v.skipped_reason is not None:
         console.print(f"validation skipped: {v.skipped_reason}", highlight=False)
+    if rec.plan is not None:
+        from pkmcal.cli.plan import print_plan_comparison
+
+        print_plan_comparison(rec)
     fe = rec.frame_estimate
     if fe is not None:
         console.print(

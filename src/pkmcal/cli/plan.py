@@ -19,8 +19,7 @@ from pkmcal.cli import _command_record, _finite, _model, _names, app, console, e
 from pkmcal.errors import PkmcalError
 
 if TYPE_CHECKING:
-    from matplotlib.figure import Figure
-
+    from pkmcal.identification.result import CalibrationRecord
     from pkmcal.planning.constraints import LineOfSight
 
 
@@ -190,7 +189,6 @@ def plan_cmd(
     from pkmcal.io.robot_file import load_robot
     from pkmcal.planning import Measured, accuracy_curve, how_many, plan_poses, prepare
     from pkmcal.planning.criteria import DEFAULT_ERROR_SIZES
-    from pkmcal.plots import save_figure
 
     summary = out.with_suffix(".json")
     if summary == out:
@@ -320,6 +318,9 @@ def plan_cmd(
         },
         "poses": int(plan.q.shape[0]),
         "included": int(problem.included_q.shape[0]),
+        "joint_units": list(bound.joints.display_units),
+        "joints": (plan.q * bound.joints.display_scale()).tolist(),
+        "included_joints": (problem.included_q * bound.joints.display_scale()).tolist(),
         "rank": q.rank,
         "n_base": q.n_base,
         "base": list(problem.basis.base_names),
@@ -361,23 +362,22 @@ def plan_cmd(
         ],
         **_command_record(),
     }
-    fig = _how_many_figure(record)
     with output_batch() as batch:
         write_joints(batch.stage(out), plan.q, bound.joints)
         write_json(batch.stage(summary), record)
-        save_figure(fig, batch.stage(figure))
+        _save_how_many(record, batch.stage(figure))
     _print_plan(record, out, summary, figure)
 
 
-def _how_many_figure(rec: dict[str, Any]) -> Figure:
-    """The how-many figure of a plan summary (:func:`pkmcal.plots.how_many_figure`)."""
-    from pkmcal.plots import how_many_figure
+def _save_how_many(rec: dict[str, Any], path: Path) -> None:
+    """Draw the how-many figure of a plan summary (:func:`pkmcal.plots.how_many_figure`) into ``path``."""
+    from pkmcal.plots import how_many_figure, save_figure
 
     rows = rec["how_many"]
     nan = float("nan")
     p = rec["predicted"]
     n = rec["poses"] + rec["included"]
-    return how_many_figure(
+    fig = how_many_figure(
         np.array([r["poses"] for r in rows], dtype=float),
         np.array([nan if r["tcp_rms_mm"] is None else r["tcp_rms_mm"] for r in rows]),
         np.array([nan if r["tcp_max_mm"] is None else r["tcp_max_mm"] for r in rows]),
@@ -389,6 +389,7 @@ def _how_many_figure(rec: dict[str, Any]) -> Figure:
         title=f"{Path(rec['robot']).name}: {rec['kind']} {rec['model']}, {rec['measure']}, "
         f"{len(rec['tools_mm'])} tool(s), noise {rec['sigma']['mm']:g} mm / {rec['sigma']['deg']:g} deg",
     )
+    save_figure(fig, path)
 
 
 def _print_plan(rec: dict[str, Any], out: Path, summary: Path, figure: Path) -> None:
@@ -482,5 +483,56 @@ def _print_how_many(rec: dict[str, Any], figure: Path) -> None:
         console.print(
             f"no plan of {n} poses from the candidates can predict less than {bound:.4g} mm RMS "
             "(the relaxed bound)",
+            highlight=False,
+        )
+
+
+def print_plan_comparison(rec: CalibrationRecord) -> None:
+    """``identify``'s lines on the plan its measurements followed (``--plan``): the plan's prediction, the
+    calibration's own, and the validation, each said for what it is."""
+    p = rec.plan
+    if p is None:
+        return
+    table = Table(title=f"against the plan {escape(p.file)} ({p.poses} poses, {p.measure})")
+    for col in ("TCP error after compensation", "RMS (mm)", "max (mm)", "what it is"):
+        table.add_column(col)
+    table.add_row(
+        "plan, measured tool",
+        f"{p.predicted_tool_rms_mm:.4g}",
+        f"{p.predicted_tool_max_mm:.4g}",
+        f"predicted by the plan at its poses (noise {p.sigma_mm:g} mm, {p.sigma_deg:g} deg)",
+    )
+    table.add_row(
+        "plan, all its tools",
+        f"{p.predicted_tcp_rms_mm:.4g}",
+        f"{p.predicted_tcp_max_mm:.4g}",
+        "the same over the plan's tools",
+    )
+    if p.achieved_tcp_rms_mm is not None and p.achieved_tcp_max_mm is not None:
+        ratio = p.ratio
+        table.add_row(
+            "this calibration, measured tool",
+            f"{p.achieved_tcp_rms_mm:.4g}",
+            f"{p.achieved_tcp_max_mm:.4g}",
+            "predicted from its covariance at the poses measured"
+            + ("" if ratio is None else f" ({ratio:.3g} x the plan's)"),
+        )
+    sc = rec.validation.scores
+    if sc is not None:
+        table.add_row(
+            "validation, held-out poses",
+            f"{sc.achieved_rms_mm:.4g}",
+            f"{sc.achieved_max_mm:.4g}",
+            "measured residuals (noise included): not the same quantity",
+        )
+    console.print(table)
+    if p.poses_match is not None:
+        detail = (
+            ""
+            if p.joint_mismatch is None
+            else f", largest joint difference {p.joint_mismatch:.3g} {p.joint_unit}"
+        )
+        console.print(
+            f"measured poses {'are' if p.poses_match else 'are NOT'} the plan's{detail}",
             highlight=False,
         )

@@ -51,6 +51,7 @@ __all__ = [
     "NonlinearFit",
     "ParameterEstimate",
     "ParameterPrior",
+    "PlanComparison",
     "PoseResiduals",
     "Provenance",
     "RegistrationRecord",
@@ -842,6 +843,72 @@ class Provenance:
             object.__setattr__(self, "command", tuple(self.command))
 
 
+@dataclass(frozen=True)
+class PlanComparison:
+    """The measurement plan the data came from (``pkmcal plan``'s summary), its prediction and what the
+    calibration achieved against it (key ``plan``; ``identify --plan``).
+
+    The plan predicts the TCP error left after compensation (RMS of its length over a working region, at
+    the stated noise, from the information of its poses); the calibration's covariance predicts the same
+    quantity at the poses actually measured (:func:`pkmcal.compensation.tcp_standard_deviation` over
+    :data:`pkmcal.identification.calibration.WORKSPACE_REPORT_POSES` workspace targets, the measured
+    tool). The validation's held-out RMS (:class:`ValidationScores`) is another quantity: measurement
+    residuals, noise included.
+
+    Attributes
+    ----------
+    file : str
+        The plan summary (``plan.json``) as given (key ``file``).
+    measure : str
+        What the plan measures: ``full``, ``positions``, ``targets`` or ``heights``.
+    poses : int
+        Poses of the plan, the included (already measured) ones counted.
+    sigma_mm, sigma_deg : float
+        The noise the plan assumed (mm, deg).
+    predicted_tcp_rms_mm, predicted_tcp_max_mm : float
+        The plan's prediction over its region and all its tools (mm).
+    predicted_tool_rms_mm, predicted_tool_max_mm : float
+        The plan's prediction with the measured tool alone (mm): the figure comparable with
+        :attr:`achieved_tcp_rms_mm`.
+    achieved_tcp_rms_mm, achieved_tcp_max_mm : float or None
+        The calibration's own predicted TCP error after compensation, RMS and largest 1-sigma value over the
+        workspace targets with the measured tool (mm); ``None`` when it could not be computed.
+    poses_match : bool or None
+        Whether the measured poses are the planned ones (same count, joints within
+        :attr:`joint_tolerance`); ``None`` when the plan file holds no joints (count only compared).
+    joint_mismatch : float or None
+        Largest distance between a planned pose and the nearest measured one, or back (joints' display
+        units, Euclidean); ``None`` when not compared.
+    joint_unit : str
+        Unit of :attr:`joint_mismatch` and :attr:`joint_tolerance` (``deg`` or ``mm``).
+    joint_tolerance : float
+        Distance below which a measured pose is the planned one.
+    """
+
+    file: str
+    measure: str
+    poses: int
+    sigma_mm: float
+    sigma_deg: float
+    predicted_tcp_rms_mm: float
+    predicted_tcp_max_mm: float
+    predicted_tool_rms_mm: float
+    predicted_tool_max_mm: float
+    achieved_tcp_rms_mm: float | None
+    achieved_tcp_max_mm: float | None
+    poses_match: bool | None
+    joint_mismatch: float | None
+    joint_unit: str
+    joint_tolerance: float
+
+    @property
+    def ratio(self) -> float | None:
+        """``achieved_tcp_rms_mm / predicted_tool_rms_mm`` (``None`` without the achieved figure)."""
+        if self.achieved_tcp_rms_mm is None or not self.predicted_tool_rms_mm > 0:
+            return None
+        return self.achieved_tcp_rms_mm / self.predicted_tool_rms_mm
+
+
 # ---------------------------------------------------------------------------------------- the record
 @dataclass(frozen=True, eq=False)
 class CalibrationRecord:
@@ -892,6 +959,8 @@ class CalibrationRecord:
         The sanity checks that failed (``None`` in files written before the checks).
     verdict : str or None
         One line: ``ok: ...`` or ``check: N warnings (codes)`` (``None`` in files written before it).
+    plan : PlanComparison or None
+        The measurement plan and its prediction (``identify --plan`` only).
     unknown_keys : mapping of tuple to object
         Keys of the file this version does not know, by their path (``("validation", "extra")``,
         ``("parameters", 3, "extra")``), written back unchanged (forward compatibility).
@@ -918,6 +987,7 @@ class CalibrationRecord:
     robot: Mapping[str, Any] | None = None
     warnings: tuple[CalibrationWarning, ...] | None = None
     verdict: str | None = None
+    plan: PlanComparison | None = None
     unknown_keys: Mapping[tuple[str | int, ...], Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:

@@ -55,6 +55,7 @@ from pkmcal.identification.result import (
     OutlierCheck,
     ParameterEstimate,
     ParameterPrior,
+    PlanComparison,
     PoseResiduals,
     Provenance,
     RegistrationRecord,
@@ -335,6 +336,51 @@ def _bed(r: _Reader, v: object, path: Path_) -> BedEstimate:
     )
     t.finish()
     return out
+
+
+def _plan(r: _Reader, v: object, path: Path_) -> PlanComparison:
+    t = r.table(v, path)
+    out = r.build(
+        lambda: PlanComparison(
+            file=t.req("file", r.string),
+            measure=t.req("measure", r.string),
+            poses=t.req("poses", r.integer),
+            sigma_mm=t.req("sigma_mm", r.number),
+            sigma_deg=t.req("sigma_deg", r.number),
+            predicted_tcp_rms_mm=t.req("predicted_tcp_rms_mm", r.number),
+            predicted_tcp_max_mm=t.req("predicted_tcp_max_mm", r.number),
+            predicted_tool_rms_mm=t.req("predicted_tool_rms_mm", r.number),
+            predicted_tool_max_mm=t.req("predicted_tool_max_mm", r.number),
+            achieved_tcp_rms_mm=t.opt("achieved_tcp_rms_mm", r.number),
+            achieved_tcp_max_mm=t.opt("achieved_tcp_max_mm", r.number),
+            poses_match=t.opt("poses_match", r.boolean),
+            joint_mismatch=t.opt("joint_mismatch", r.number),
+            joint_unit=t.req("joint_unit", r.string),
+            joint_tolerance=t.req("joint_tolerance", r.number),
+        )
+    )
+    t.finish()
+    return out
+
+
+def _plan_dict(plan: PlanComparison) -> dict[str, Any]:
+    return {
+        "file": plan.file,
+        "measure": plan.measure,
+        "poses": plan.poses,
+        "sigma_mm": plan.sigma_mm,
+        "sigma_deg": plan.sigma_deg,
+        "predicted_tcp_rms_mm": plan.predicted_tcp_rms_mm,
+        "predicted_tcp_max_mm": plan.predicted_tcp_max_mm,
+        "predicted_tool_rms_mm": plan.predicted_tool_rms_mm,
+        "predicted_tool_max_mm": plan.predicted_tool_max_mm,
+        "achieved_tcp_rms_mm": plan.achieved_tcp_rms_mm,
+        "achieved_tcp_max_mm": plan.achieved_tcp_max_mm,
+        "poses_match": plan.poses_match,
+        "joint_mismatch": plan.joint_mismatch,
+        "joint_unit": plan.joint_unit,
+        "joint_tolerance": plan.joint_tolerance,
+    }
 
 
 def _registration(r: _Reader, v: object, path: Path_) -> RegistrationRecord:
@@ -628,6 +674,7 @@ def _record(r: _Reader, data: Mapping[str, Any]) -> CalibrationRecord:
                 "warnings", lambda x, p: tuple(_warning(r, item, q) for q, item in _items(r, x, p))
             ),
             verdict=t.opt("verdict", r.string),
+            plan=t.opt("plan", lambda x, p: _plan(r, x, p)),
         )
     )
     t.finish()
@@ -823,7 +870,7 @@ def write_calibration(record: CalibrationRecord) -> dict[str, Any]:
     """The calibration file of ``record``: a JSON-ready dict (``json.dump(..., allow_nan=False)``).
 
     Keys in the order ``identify`` has always written them, :data:`FORMAT_VERSION` first; optional parts
-    (``nonlinear``, ``frame_estimate``, ``registration``, ``robot``, ``warnings``, ``verdict``, the
+    (``nonlinear``, ``frame_estimate``, ``registration``, ``robot``, ``warnings``, ``verdict``, ``plan``, the
     provenance of the command line, keys added after version 1 began) only when the record has them;
     :attr:`~CalibrationRecord.unknown_keys` put back where they were.
 
@@ -913,6 +960,8 @@ def write_calibration(record: CalibrationRecord) -> dict[str, Any]:
         out["created"] = prov.created
     if record.registration is not None:
         out["registration"] = _registration_dict(record.registration)
+    if record.plan is not None:
+        out["plan"] = _plan_dict(record.plan)
     for path, value in record.unknown_keys.items():
         _insert(out, path, value)
     return out
@@ -931,6 +980,7 @@ _PART_WRITERS: dict[type, Callable[[Any], dict[str, Any]]] = {
     BedEstimate: _bed_dict,
     RegistrationRecord: _registration_dict,
     ValidationResult: _validation_dict,
+    PlanComparison: _plan_dict,
 }
 
 
@@ -941,7 +991,7 @@ def write_part(part: object) -> dict[str, Any]:
     Parameters
     ----------
     part : ParameterEstimate, ResidualStatistics, Residuals, NonlinearFit, PoseResiduals, CovarianceEstimate,
-        OutlierCheck, FrameEstimate, RegistrationRecord or ValidationResult
+        OutlierCheck, FrameEstimate, RegistrationRecord, ValidationResult or PlanComparison
 
     Returns
     -------
