@@ -346,3 +346,47 @@ def test_dask_cluster_equals_sync(tmp_path):
     cut = _rows(tmp_path / "cut")[1]
     assert cut["draw"] == list(range(40))
     assert cut["nonlinear_rms"][:24] == _rows(tmp_path / "sync")[1]["nonlinear_rms"]
+
+
+def test_spearman_and_binomial_equal_scipy_stats():
+    from scipy.stats import binom, spearmanr
+
+    rng = np.random.default_rng(0)
+    for n in (3, 10, 57):
+        a = rng.normal(size=n)
+        b = a + rng.normal(size=n)
+        ties = np.round(a, 0)  # many ties
+        for x, y in ((a, b), (ties, b), (b, ties)):
+            want = spearmanr(x, y)
+            got = results.spearman(x, y)
+            assert got["spearman"] == pytest.approx(want.statistic, rel=1e-12, abs=1e-15)
+            assert got["p_value"] == pytest.approx(want.pvalue, rel=1e-9)
+    for n, p in ((20, 0.5), (500, 0.99)):
+        lo, up, cov = results.order_statistic_interval(n, p)
+        F = binom.cdf(np.arange(n + 1), n, p)
+        assert cov == pytest.approx(F[up - 1] - F[lo - 1], rel=1e-12)
+
+
+def all_failing_draws(setup: FakeSetup, seed: int, indices: Sequence[int]) -> list[DrawResult]:
+    return [
+        DrawResult(r.index, failures={s: "target out of reach" for s in setup.strategies}, samples=r.samples)
+        for r in fake_draws(setup, seed, indices)
+    ]
+
+
+def test_figures_of_two_draws_and_of_all_failed(tmp_path):
+    """Nothing to correlate (2 draws) or nothing succeeded: the figures say so, without a warning."""
+    from pkmcal.montecarlo.figures import cdf_figure, histogram_figure, sensitivity_figure
+
+    for name, fn in (("two", fake_draws), ("failed", all_failing_draws)):
+        run_study(FakeSetup(), fn, draws=2, seed=0, out_dir=tmp_path / name, scheduler="sync")
+        t = results.read_draws(tmp_path / name, LAYOUT)
+        s = results.summarise(t)
+        assert all(e["spearman"] is None for e in s["strategies"]["nonlinear"]["sensitivity"].values())
+        # Built, not rendered (a legend of nothing would warn here; rendering is the slow part).
+        texts = [len(a.texts) for f in (cdf_figure(t, name), histogram_figure(t, name)) for a in f.axes]
+        assert texts == ([0, 0] if name == "two" else [1, 1])  # "no successful draw" when all failed
+        notes = sensitivity_figure(s, name).axes[0].texts
+        assert notes[0].get_text().startswith("no correlation")
+    assert s["strategies"]["none"]["failure_reasons"] == {"target out of reach": 2}
+    assert s["strategies"]["none"]["rms_mm"]["p50"]["value"] is None

@@ -371,7 +371,9 @@ def run_study(
         raise PkmcalError(f"retries must be >= 0, got {retries}")
     check_scheduler(scheduler)
     if batch_fn is None:
-        batch_fn = importlib.import_module("pkmcal.montecarlo.draw").run_draws
+        from pkmcal.montecarlo.draw import run_draws
+
+        batch_fn = run_draws
     layout = results.Layout(tuple(setup.strategies), tuple(setup.sample_names))
     study_inputs = {
         "draws": int(draws),

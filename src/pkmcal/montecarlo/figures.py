@@ -54,10 +54,12 @@ def cdf_figure(table: DrawTable, title: str) -> Figure:
     fig = Figure(figsize=(7.5, 4.8), layout="constrained")
     ax = fig.add_subplot()
     style = _style(table.layout.strategies)
+    drawn = False
     for s in table.layout.strategies:
         x = np.sort(_ok(table, s, "rms"))
         if not x.size:
             continue
+        drawn = True
         color, label = style[s]
         y = np.arange(1, x.size + 1) / x.size
         ax.step(x, y, where="post", color=color, label=f"{label} ({x.size} draws)", lw=1.6)
@@ -69,7 +71,7 @@ def cdf_figure(table: DrawTable, title: str) -> Figure:
     ax.set_ylabel("share of the draws")
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.25)
-    ax.legend(loc="lower right", fontsize=8)
+    _legend_or_note(ax, drawn, "lower right")
     return fig
 
 
@@ -84,8 +86,10 @@ def histogram_figure(table: DrawTable, title: str) -> Figure:
     if hi <= lo:
         lo, hi = lo / 1.5, hi * 1.5
     bins = np.geomspace(lo, hi, 41).tolist()
+    drawn = False
     for s, v in values.items():
         if v.size:
+            drawn = True
             color, label = style[s]
             ax.hist(v, bins=bins, color=color, alpha=0.45, label=f"{label} ({v.size} draws)")
             ax.hist(v, bins=bins, color=color, histtype="step", lw=1.2)
@@ -94,7 +98,7 @@ def histogram_figure(table: DrawTable, title: str) -> Figure:
     ax.set_ylabel("draws")
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.25)
-    ax.legend(loc="best", fontsize=8)
+    _legend_or_note(ax, drawn, "best")
     return fig
 
 
@@ -109,6 +113,7 @@ def sensitivity_figure(summary: Mapping[str, Any], title: str) -> Figure:
     style = _style(strategies)
     width = 0.8 / max(1, len(strategies))
     pos = np.arange(len(samples))
+    labelled: set[str] = set()
     for k, s in enumerate(strategies):
         color, label = style[s]
         for j, name in enumerate(samples):
@@ -124,20 +129,28 @@ def sensitivity_figure(summary: Mapping[str, Any], title: str) -> Figure:
                 color=color if significant else "none",
                 edgecolor=color,
                 hatch=None if significant else "///",
-                label=label if j == 0 else None,
+                label=None if s in labelled else label,
             )
+            labelled.add(s)
     ax.axhline(0.0, color="0.4", lw=0.8)
     ax.set_xticks(pos, samples, rotation=30, ha="right", fontsize=8)
     ax.set_ylim(-1.05, 1.05)
     ax.set_ylabel("Spearman rank correlation with the RMS TCP error")
     ax.set_title(title + f"\n(solid: p < {SIGNIFICANT_P:g}; hatched: not significant)", fontsize=10)
     ax.grid(True, axis="y", alpha=0.25)
-    if strategies:
-        ax.legend(loc="best", fontsize=8)
+    _legend_or_note(ax, bool(labelled), "best", "no correlation: fewer than 3 draws or constant samples")
     return fig
 
 
-def save(fig: Figure, path: Path, dpi: int = 120) -> None:
+def _legend_or_note(ax: Any, drawn: bool, loc: str, note: str = "no successful draw to show") -> None:
+    """The legend, or ``note`` in the middle of an empty panel (a legend of nothing would warn)."""
+    if drawn:
+        ax.legend(loc=loc, fontsize=8)
+    else:
+        ax.text(0.5, 0.5, note, transform=ax.transAxes, ha="center", va="center", color="0.4")
+
+
+def save(fig: Figure, path: Path, dpi: int = 100) -> None:
     """Save ``fig`` as PNG to ``path``, atomically."""
     write_with(path, lambda fh: fig.savefig(fh, format="png", dpi=dpi), binary=True)
 

@@ -97,11 +97,17 @@ def _plain(value: Any) -> Any:
     return json.loads(json.dumps(value, allow_nan=False))
 
 
+#: Keys not compared on resume, at any depth: where an input was read from (a file of the same content
+#: read from another path, or the same values given as options, gives the same draws).
+NOT_COMPARED = frozenset({"source", "file"})
+
+
 def input_differences(stored: Any, given: Any, prefix: str = "") -> list[str]:
-    """Where two JSON-like input records differ, as ``"key.sub: study has A, now B"`` lines."""
+    """Where two JSON-like input records differ, as ``"key.sub: study has A, now B"`` lines (keys in
+    :data:`NOT_COMPARED` left out)."""
     if isinstance(stored, dict) and isinstance(given, dict):
         out = []
-        for key in sorted(set(stored) | set(given), key=str):
+        for key in sorted((set(stored) | set(given)) - NOT_COMPARED, key=str):
             where = f"{prefix}.{key}" if prefix else str(key)
             if key not in stored:
                 out.append(f"{where}: not in the study, now {_short(given[key])}")
@@ -393,12 +399,12 @@ def order_statistic_interval(n: int, p: float, level: float = LEVEL) -> tuple[in
     coverage : float
         The interval's exact coverage (with a missing side taken as unbounded), >= ``level``.
     """
-    from scipy.stats import binom
+    from scipy.special import bdtr
 
     if n < 1:
         return None, None, 0.0
     j = np.arange(n + 1)
-    F = binom.cdf(j, n, p)
+    F = np.asarray(bdtr(j, n, p), dtype=float)  # the binomial distribution function
     tail = (1.0 - level) / 2.0
     below = np.flatnonzero(F <= tail)
     lo = int(below[-1]) + 1 if below.size else None
@@ -441,18 +447,42 @@ def percentile_summary(values: FloatArray, level: float = LEVEL) -> dict[str, An
     return out
 
 
-def spearman(sample: FloatArray, response: FloatArray) -> dict[str, Any]:
-    """Spearman rank correlation of ``response`` with ``sample`` and its two-sided p-value; None
-    values with a ``"reason"`` when it is undefined (fewer than 3 draws, a constant sample or response)."""
-    from scipy.stats import spearmanr
+def _ranks(v: FloatArray) -> FloatArray:
+    """Ranks 1..n of ``v`` (shape (n,)), ties given their average rank."""
+    order = np.argsort(v, kind="mergesort")
+    sorted_v = v[order]
+    first = np.r_[True, sorted_v[1:] != sorted_v[:-1]]
+    group = np.cumsum(first) - 1
+    starts = np.flatnonzero(first)
+    ends = np.r_[starts[1:], v.size]
+    average = (starts + ends + 1) / 2.0  # mean of the 1-based ranks starts+1 .. ends
+    out = np.empty(v.size)
+    out[order] = average[group]
+    return out
 
-    if sample.size < 3:
-        return {"spearman": None, "p_value": None, "reason": f"{sample.size} draws (needs 3)"}
+
+def spearman(sample: FloatArray, response: FloatArray) -> dict[str, Any]:
+    """Spearman rank correlation of ``response`` with ``sample`` (shape (n,) each) and its two-sided
+    p-value, as :func:`scipy.stats.spearmanr` gives them (Pearson correlation of the ranks, ties
+    averaged; p from Student's t with ``n - 2`` degrees of freedom); None values with a ``"reason"``
+    when it is undefined (fewer than 3 draws, a constant sample or response)."""
+    from scipy.special import stdtr
+
+    sample, response = np.asarray(sample, dtype=float), np.asarray(response, dtype=float)
+    n = sample.size
+    if n < 3:
+        return {"spearman": None, "p_value": None, "reason": f"{n} draws (needs 3)"}
     for what, v in (("sample", sample), ("error", response)):
         if np.ptp(v) == 0:
             return {"spearman": None, "p_value": None, "reason": f"the {what} is constant over the draws"}
-    res = spearmanr(sample, response)
-    return {"spearman": float(res.statistic), "p_value": float(res.pvalue)}
+    a, b = _ranks(sample), _ranks(response)
+    a -= a.mean()
+    b -= b.mean()
+    rho = float(np.clip(a @ b / math.sqrt((a @ a) * (b @ b)), -1.0, 1.0))
+    if abs(rho) == 1.0:
+        return {"spearman": rho, "p_value": 0.0}
+    t = rho * math.sqrt((n - 2) / ((1.0 - rho) * (1.0 + rho)))
+    return {"spearman": rho, "p_value": float(2.0 * stdtr(n - 2, -abs(t)))}
 
 
 def _reasons(failures: Sequence[str | None]) -> dict[str, int]:
