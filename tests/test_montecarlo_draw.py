@@ -459,7 +459,32 @@ def test_floor_small(rotary: Robot) -> None:
 @pytest.mark.parametrize("path", [IRB, PRINTER])
 def test_floor_agrees_within_ten_percent(path: Path) -> None:
     ratio, per_draw = _floor_ratio(load_robot(path), 200, 60)
-    assert 0.9 < ratio < 1.1, (ratio, np.percentile(per_draw, [5, 50, 95]))
+    p5, p95 = np.percentile(per_draw, [5, 95])
+    cv = per_draw.std(ddof=1) / per_draw.mean()
+    print(
+        f"\n{path.name}: 200 draws, 60 full poses, nonlinear: median RMS / floor {ratio:.3f}, pooled "
+        f"{np.sqrt(np.mean(per_draw**2)):.3f}, 5-95 % {p5:.2f}-{p95:.2f}, CV {cv:.1%}"
+    )
+    assert 0.9 < ratio < 1.1, (ratio, p5, p95)
+
+
+@pytest.mark.benchmark
+def test_draw_speed(rotary: Robot) -> None:
+    """Seconds per draw per strategy, rotary Delta, 60 full poses, 100 region poses, one tool."""
+    import time
+
+    q = plan(rotary, 60)
+    times = {}
+    for strategy in (*mc.STRATEGIES, "all"):
+        chosen = list(mc.STRATEGIES) if strategy == "all" else [strategy]
+        setup = mc.build_setup(rotary, q, strategies=chosen, region_poses=100)
+        mc.run_draws(setup, 0, [0])  # compiled kernels loaded
+        t0 = time.perf_counter()
+        res = mc.run_draws(setup, 0, range(1, 11))
+        times[strategy] = (time.perf_counter() - t0) / 10
+        assert not any(d.failures for d in res)
+    print("\nseconds per draw: " + ", ".join(f"{k} {v:.3f}" for k, v in times.items()))
+    assert times["nonlinear"] < 0.6  # the issue's 0.2 s on a machine 3 times faster than this one
 
 
 def test_floor_with_one_sigma_is_the_planners(rotary: Robot) -> None:

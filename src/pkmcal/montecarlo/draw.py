@@ -106,7 +106,8 @@ class StudySetup:
     targets : ndarray, shape (T, R, 3)
         The nominal TCP of each region pose with each tool: the targets (mm).
     complete_fit, classical_fit : FitSpec or None
-        The identifications of the complete model and of the classical one (None when no strategy uses it).
+        The identifications of the complete model (``None`` only when the plan cannot identify it and no
+        strategy needs it) and of the classical one (``None`` without the ``classical`` strategy).
     free_set : {"structural", "identify"}
     sag_calibration : tuple of ndarray (N, 3) and (N, 3), or None
         TCP displacement (mm) and plate rotation (rad) of the plan's poses under the calibration payload.
@@ -288,9 +289,13 @@ def build_setup(
         [as_model(robot.with_tool(t), "complete").forward_operational(region_q) for t in tool_arr]
     )
 
+    # The complete model's identification: for its strategies, and for the predicted floor of any study.
     complete_fit = None
-    if {"first-order", "nonlinear"} & set(chosen):
+    try:
         complete_fit = fastfit.structural_base(robot, q, "complete", full, fit_sigma, inst.angle_sigma_rad)
+    except PkmcalError:
+        if {"first-order", "nonlinear"} & set(chosen):
+            raise
     classical_fit = None
     if "classical" in chosen:
         try:
@@ -489,14 +494,17 @@ def predicted_floor(setup: StudySetup) -> dict[str, float]:
     Raises
     ------
     PkmcalError
-        Without the complete model's identification (no ``first-order`` or ``nonlinear`` strategy).
+        When the plan cannot identify the complete model (too few measurements for its base).
     """
     from pkmcal.identification.linear import triangular_factor
     from pkmcal.planning.criteria import tool_sensitivity
 
     spec = setup.complete_fit
     if spec is None:
-        raise PkmcalError("the predicted floor is that of the complete model: study first-order or nonlinear")
+        raise PkmcalError(
+            "no predicted floor: the plan's measurements cannot identify the complete model (too few for "
+            "its base)"
+        )
     meas = fastfit.nominal_measurements(setup.robot, setup.plan_q, "complete", spec.use_orientation)
     prob = fastfit.problem_of(setup.robot, spec, meas)
     n = prob.layout.size
