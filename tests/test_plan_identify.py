@@ -146,6 +146,7 @@ def test_warnings_when_the_data_are_not_the_plans(calibration):
     comp, warns = compare_with_plan(cal, meas, moved, "plan.json")
     assert _codes(warns) == ["plan-poses-differ"] and comp.poses_match is False
     assert comp.joint_mismatch == pytest.approx(2 * JOINT_TOLERANCE, rel=1e-6)
+    assert "measured pose 4 is not a planned one" in warns[0].message
     # Within the tolerance, and in another order: the same poses.
     near = copy.deepcopy(plan)
     near["joints"] = [[v + 0.4 * JOINT_TOLERANCE / np.sqrt(3) for v in row] for row in plan["joints"][::-1]]

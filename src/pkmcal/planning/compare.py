@@ -73,12 +73,26 @@ def _measured_kind(rec: CalibrationRecord) -> str:
     return "heights" if m.n_heights else "none"
 
 
-def _largest_mismatch(planned: FloatArray, measured: FloatArray) -> float:
-    """Largest distance from a pose of either set to the nearest pose of the other (order-free)."""
+def _largest_mismatch(
+    planned: FloatArray, measured: FloatArray, labels: tuple[str, ...], n_included: int
+) -> tuple[float, str]:
+    """Largest distance from a pose of either set to the nearest pose of the other (order-free), and which
+    pose it is, in words."""
     if planned.shape[0] == 0 or measured.shape[0] == 0:
-        return math.inf
+        return math.inf, "one of the two sets is empty"
     d = np.linalg.norm(planned[:, None, :] - measured[None, :, :], axis=-1)
-    return float(max(d.min(axis=1).max(), d.min(axis=0).max()))
+    to_measured, to_planned = d.min(axis=1), d.min(axis=0)
+    if to_planned.max() >= to_measured.max():
+        k = int(np.argmax(to_planned))
+        name = labels[k] if k < len(labels) else str(k + 1)
+        return float(to_planned[k]), f"measured pose {name} is not a planned one"
+    k = int(np.argmax(to_measured))
+    what = (
+        f"included pose {k + 1}"
+        if k < n_included
+        else f"planned pose {k - n_included + 1} (CSV row {k - n_included + 2})"
+    )
+    return float(to_measured[k]), f"{what} was not measured"
 
 
 def compare_with_plan(
@@ -138,9 +152,9 @@ def compare_with_plan(
             )
         )
     if measure == "heights" and measurements.heights is not None:
-        q_meas = measurements.heights.q
+        q_meas, labels = measurements.heights.q, measurements.heights.labels
     else:
-        q_meas = measurements.q
+        q_meas, labels = measurements.q, measurements.labels
     shown = q_meas * joints.display_scale()
     n_meas = int(shown.shape[0])
     mismatch = None
@@ -155,19 +169,19 @@ def compare_with_plan(
             )
         )
     if planned is not None:
-        mismatch = _largest_mismatch(planned, shown)
+        n_included = len(plan.get("included_joints", []))
+        mismatch, which = _largest_mismatch(planned, shown, tuple(labels), n_included)
         if match is None:
             match = mismatch <= JOINT_TOLERANCE
             if not match:
                 warnings.append(
                     CalibrationWarning(
                         "plan-poses-differ",
-                        f"the measured poses are not the plan's ({source}): a pose is {mismatch:.3g} {unit} "
-                        f"from the nearest planned one (tolerance {JOINT_TOLERANCE:g} {unit}); the plan's "
-                        "prediction is for its poses",
+                        f"the measured poses are not the plan's ({source}): {which}, {mismatch:.3g} {unit} "
+                        f"from the nearest pose of the other set (tolerance {JOINT_TOLERANCE:g} {unit}); "
+                        "the plan's prediction is for its poses",
                     )
                 )
-    tool = plan.get("predicted", {}).get("per_tool", [{}])
     comparison = PlanComparison(
         file=source,
         measure=measure,
@@ -176,8 +190,8 @@ def compare_with_plan(
         sigma_deg=_number(plan, source, "sigma", "deg"),
         predicted_tcp_rms_mm=_number(plan, source, "predicted", "tcp_rms_mm"),
         predicted_tcp_max_mm=_number(plan, source, "predicted", "tcp_max_mm"),
-        predicted_tool_rms_mm=_number({"t": tool}, source, "t", 0, "rms_mm"),
-        predicted_tool_max_mm=_number({"t": tool}, source, "t", 0, "max_mm"),
+        predicted_tool_rms_mm=_number(plan, source, "predicted", "per_tool", 0, "rms_mm"),
+        predicted_tool_max_mm=_number(plan, source, "predicted", "per_tool", 0, "max_mm"),
         achieved_tcp_rms_mm=None,
         achieved_tcp_max_mm=None,
         poses_match=match,
