@@ -389,7 +389,7 @@ def test_setup_refuses_what_does_not_apply(rotary: Robot) -> None:
     with pytest.raises(PkmcalError, match="strategies must be among"):
         mc.build_setup(rotary, q, strategies=["improved"])
     with pytest.raises(PkmcalError, match="measure must be one of"):
-        mc.build_setup(rotary, q, measure="heights")
+        mc.build_setup(rotary, q, measure="targets")
     with pytest.raises(PkmcalError, match=r"shape \(N, 3\)"):
         mc.build_setup(rotary, q[:, :2])
     with pytest.raises(PkmcalError, match="too few measurements"):
@@ -505,3 +505,35 @@ def test_floor_with_one_sigma_is_the_planners(rotary: Robot) -> None:
     quality = evaluate(basis.scaled(blocks), region)
     assert floor["tcp_rms_mm"] == pytest.approx(quality.tcp_rms_mm, rel=1e-6)
     assert floor["tcp_max_mm"] == pytest.approx(quality.tcp_max_mm, rel=1e-6)
+
+
+def test_heights_identify_the_endstops(printer: Robot, tmp_path: Path) -> None:
+    """A probe on the bed sees the endstop offsets: with only those drawn and a near-perfect probe, the
+    classical model (which has them) recovers the printer everywhere. The complete model from heights on
+    one plane absorbs them into combinations that hold on the bed only: its floor says so (unseen)."""
+    tol = load_tolerances(
+        write(
+            tmp_path,
+            "o.toml",
+            "[default]\nmm = 0\ndeg = 0\nratio = 0\n"
+            '[groups.endstops]\nmatch = "o*"\ndistribution = "normal"\nsize = 0.3\n',
+        )
+    )
+    setup = mc.build_setup(
+        printer,
+        plan(printer, 40),
+        tolerances=tol,
+        instrument=Instrument(probe_sigma_mm=1e-4),
+        measure="heights",
+        surface_mm=0.0,
+        region_poses=15,
+    )
+    assert setup.surface_mm == 0.0 and setup.surface_points is not None
+    assert np.allclose(as_model(printer).forward_operational(setup.plan_q)[:, 2], 0.0, atol=1e-9)
+    d = mc.run_draws(setup, 4, [0])[0]
+    assert d.failures == {}
+    assert d.tcp_rms_mm["none"] > 0.05
+    assert d.tcp_max_mm["classical"] < 0.01
+    floor = mc.predicted_floor(setup)
+    assert floor["unseen_rms_mm"] > 0.1  # the endstops' part the bed's heights cannot place in 3D
+    assert d.tcp_rms_mm["nonlinear"] > 10 * d.tcp_rms_mm["classical"]

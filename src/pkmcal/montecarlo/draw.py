@@ -15,13 +15,14 @@ and nothing else, in this order):
 3. with ball-joint play, the plate's offsets at the plan's poses, then at the region's poses.
 
 The drawn robot (its exact complete model; with the payload sag of calibration) is measured at the plan:
-TCP positions (and plate orientations for ``measure = "full"``) with that noise (and play). Each strategy
-then identifies and compensates:
+TCP positions (and plate orientations for ``measure = "full"``), or heights of a level surface touched
+above the plan's poses (``measure = "heights"``, the probe's noise), with that noise (and play). Each
+strategy then identifies and compensates:
 
 * ``none``: the nominal controller (``IPR_S`` of the nominal robot);
 * ``classical``: the kind's classical virtual-rod model (``simplified`` for the rotary Delta,
-  ``classical`` for the linear one) identified from the positions (first order, then nonlinear), compensated
-  through its own exact inverse;
+  ``classical`` for the linear one) identified from the positions (or the heights; first order, then
+  nonlinear), compensated through its own exact inverse;
 * ``first-order``: the complete model, the paper's single linear step (eq. 26) and first-order
   compensation (eqs. 29-33, ``compensate_approximate``);
 * ``nonlinear``: the complete model, nonlinear identification from the first-order solution, exact
@@ -50,7 +51,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
-from pkmcal.io.measurements import Measurements
+from pkmcal.io.measurements import Heights, Measurements
 from pkmcal.montecarlo import fastfit
 from pkmcal.montecarlo.effects import Effects, ball_offsets, sag_displacement
 from pkmcal.montecarlo.instrument import Instrument
@@ -63,8 +64,9 @@ from pkmcal.rotations import rotation_matrix, rotation_vector
 
 #: The strategies, in the order of the results.
 STRATEGIES: tuple[str, ...] = ("none", "classical", "first-order", "nonlinear")
-#: What the plan measures: full poses (tracker with a 6-dof probe) or TCP positions (a reflector).
-MEASURES = ("full", "positions")
+#: What the plan measures: full poses (tracker with a 6-dof probe), TCP positions (a reflector) or heights
+#: (a touch probe on a surface).
+MEASURES = ("full", "positions", "heights")
 #: How the nonlinear strategy chooses its free parameters: the nominal base once (fast), or identify's
 #: selection at every draw (:func:`pkmcal.identification.nonlinear.identify_nonlinear`, slower).
 FREE_SETS = ("structural", "identify")
@@ -85,9 +87,9 @@ class StudySetup:
     strategies : tuple of str
     sample_names : tuple of str
         Keys of :attr:`DrawResult.samples`, in order: the tolerance groups, then the effects'.
-    measure : {"full", "positions"}
+    measure : {"full", "positions", "heights"}
     plan_q : ndarray, shape (N, n_q)
-        The plan's joints (internal units).
+        The plan's joints (internal units); for heights, the nominal robot's with its TCP on the surface.
     tolerances : Tolerances
     resolved : ResolvedTolerances
         The tolerances on the complete model's parameters.
@@ -95,9 +97,9 @@ class StudySetup:
     tracker_mm : ndarray, shape (3,)
         Where the tracker stands (base frame, mm).
     pose_sigma_mm : ndarray, shape (N,)
-        Noise of each coordinate of each plan pose's TCP (mm).
+        Noise of each coordinate of each plan pose's TCP (mm); for heights, the probe's.
     fit_sigma_mm : float
-        The position weight of the identifications: the RMS of ``pose_sigma_mm``.
+        The position (or height) weight of the identifications: the RMS of ``pose_sigma_mm``.
     effects : Effects
     tools : ndarray, shape (T, 3)
         The evaluation tools (plate frame, mm); the robot's first.
@@ -113,6 +115,10 @@ class StudySetup:
         TCP displacement (mm) and plate rotation (rad) of the plan's poses under the calibration payload.
     sag_use : ndarray, shape (T, R, 3), or None
         TCP displacement (mm) of each region pose and tool under the payload of use.
+    surface_mm : float or None
+        For heights: the height of the surface the probe touches (base frame z, mm).
+    surface_points : ndarray, shape (N, 3), or None
+        For heights: the nominal TCP of each plan pose, on the surface (the points the probe touches).
     """
 
     robot: Robot
@@ -136,6 +142,8 @@ class StudySetup:
     free_set: str
     sag_calibration: tuple[FloatArray, FloatArray] | None
     sag_use: FloatArray | None
+    surface_mm: float | None = None
+    surface_points: FloatArray | None = None
 
     def describe(self) -> dict[str, Any]:
         """The study's inputs, JSON-able (for ``summary.json``)."""
@@ -163,6 +171,7 @@ class StudySetup:
             },
             "strategies": list(self.strategies),
             "measure": self.measure,
+            "surface_mm": self.surface_mm,
             "plan_poses": int(self.plan_q.shape[0]),
             "tolerances": self.tolerances.describe(),
             "tolerance_std": dict(
@@ -177,6 +186,7 @@ class StudySetup:
                     "rms": self.fit_sigma_mm,
                 },
                 "identification_weights": "RMS of the per-pose sigma (identify takes one sigma_mm)",
+                "used": "probe" if self.measure == "heights" else "tracker",
             },
             "effects": self.effects.describe(),
             "tools_mm": self.tools.tolist(),
@@ -204,6 +214,7 @@ def build_setup(
     region_poses: int = 100,
     region_seed: int = 0,
     free_set: str = "structural",
+    surface_mm: float | None = None,
 ) -> StudySetup:
     """Check the inputs and precompute what every draw shares.
 
@@ -215,7 +226,9 @@ def build_setup(
         The plan's joints (internal units: rad or mm).
     tolerances, instrument, effects : optional
         Defaults: :func:`~pkmcal.montecarlo.tolerances.default_tolerances`, ``Instrument()``, no effect.
-    measure : {"full", "positions"}
+    measure : {"full", "positions", "heights"}
+        Heights: the probe touches a level surface at the plan poses' ``x, y`` (the plan's joints are moved
+        onto it, nominally), with the instrument's probe repeatability as noise.
     strategies : sequence of str
         A subset of :data:`STRATEGIES` (kept in that order).
     tools : sequence of array_like (3,)
@@ -224,6 +237,9 @@ def build_setup(
         The evaluation region: poses of the kind's sampler (within the joint limits), seeded.
     free_set : {"structural", "identify"}
         See :data:`FREE_SETS`.
+    surface_mm : float, optional
+        For heights: the surface's height (base frame z, mm); the mean TCP height of the plan's poses by
+        default.
 
     Raises
     ------
@@ -277,7 +293,23 @@ def build_setup(
 
     nominal = truth.forward_pose(q)
     tracker = inst.tracker_position(nominal.tcp)
-    pose_sigma = inst.position_sigma_mm(nominal.tcp, tracker)
+    surface_points = None
+    if measure == "heights":
+        z_s = float(np.mean(nominal.tcp[:, 2])) if surface_mm is None else float(surface_mm)
+        if not math.isfinite(z_s):
+            raise PkmcalError(f"the surface height must be a finite number (mm), got {surface_mm!r}")
+        surface_points = np.column_stack([nominal.tcp[:, :2], np.full(q.shape[0], z_s)])
+        try:
+            q = truth.inverse_joints(surface_points, q_start=q)
+        except PkmcalError as exc:
+            raise PkmcalError(
+                f"the surface z = {z_s:g} mm is out of reach above the plan's poses: {exc}"
+            ) from exc
+        surface_mm = z_s
+        pose_sigma = np.full(q.shape[0], inst.probe_sigma_mm)
+    else:
+        surface_mm = None
+        pose_sigma = inst.position_sigma_mm(nominal.tcp, tracker)
     fit_sigma = float(np.sqrt(np.mean(pose_sigma**2)))
 
     tool_list = [robot.tool_vector] + [np.asarray(t, dtype=float).reshape(3) for t in tools]
@@ -292,7 +324,9 @@ def build_setup(
     # The complete model's identification: for its strategies, and for the predicted floor of any study.
     complete_fit = None
     try:
-        complete_fit = fastfit.structural_base(robot, q, "complete", full, fit_sigma, inst.angle_sigma_rad)
+        complete_fit = fastfit.structural_base(
+            robot, q, "complete", full, fit_sigma, inst.angle_sigma_rad, surface_mm
+        )
     except PkmcalError:
         if {"first-order", "nonlinear"} & set(chosen):
             raise
@@ -302,7 +336,9 @@ def build_setup(
             name = kind.model_name("classical")
         except PkmcalError as exc:
             raise PkmcalError(f"strategy classical: {exc}") from exc
-        classical_fit = fastfit.structural_base(robot, q, name, False, fit_sigma, inst.angle_sigma_rad)
+        classical_fit = fastfit.structural_base(
+            robot, q, name, False, fit_sigma, inst.angle_sigma_rad, surface_mm
+        )
 
     sag_cal = sag_use = None
     if "sag" in eff.active:
@@ -335,6 +371,8 @@ def build_setup(
         free_set=free_set,
         sag_calibration=sag_cal,
         sag_use=sag_use,
+        surface_mm=surface_mm,
+        surface_points=surface_points,
     )
 
 
@@ -376,7 +414,8 @@ def _one_draw(setup: StudySetup, k: int, rng: np.random.Generator, models: _Mode
     n = q.shape[0]
     dk = setup.resolved.draw(rng)
     samples = setup.resolved.samples(dk)
-    noise_pos = rng.standard_normal((n, 3)) * setup.pose_sigma_mm[:, None]
+    heights = setup.measure == "heights"
+    noise_pos = rng.standard_normal((n, 1) if heights else (n, 3)) * setup.pose_sigma_mm[:, None]
     full = setup.measure == "full"
     noise_rot = rng.standard_normal((n, 3)) * setup.instrument.angle_sigma_rad if full else None
     play_cal = play_use = None
@@ -386,22 +425,10 @@ def _one_draw(setup: StudySetup, k: int, rng: np.random.Generator, models: _Mode
         samples[PLAY_SAMPLE] = float(np.sqrt(np.mean(np.sum(play_cal**2, axis=1))))
     truth = models.get("complete", robot.tool_vector)
     try:
-        sol = truth.forward_pose(q, dk)
+        meas = _measure(setup, truth, dk, noise_pos, noise_rot, play_cal, k)
     except _DRAW_ERRORS as exc:
         reason = f"the drawn robot cannot be measured at the plan: {exc}"
         return DrawResult(index=k, failures=dict.fromkeys(setup.strategies, reason), samples=samples)
-    tcp, R = sol.tcp.copy(), sol.R
-    if setup.sag_calibration is not None:
-        tcp += setup.sag_calibration[0]
-        R = rotation_matrix(setup.sag_calibration[1]) @ R
-    if play_cal is not None:
-        tcp += play_cal
-    meas = Measurements(
-        q=q.copy(),
-        position=tcp + noise_pos,
-        rotvec=rotation_vector(rotation_matrix(noise_rot) @ R) if noise_rot is not None else None,
-        source=f"draw {k}",
-    )
     rms: dict[str, float] = {}
     mx: dict[str, float] = {}
     failures: dict[str, str] = {}
@@ -414,8 +441,12 @@ def _one_draw(setup: StudySetup, k: int, rng: np.random.Generator, models: _Mode
         if strategy == "classical":
             spec = setup.classical_fit
             assert spec is not None  # built for the strategy
-            positions = Measurements(q=meas.q, position=meas.position, rotvec=None, source=meas.source)
-            prob = fastfit.problem_of(robot, spec, positions)
+            data = (
+                meas
+                if heights
+                else Measurements(q=meas.q, position=meas.position, rotvec=None, source=meas.source)
+            )
+            prob = fastfit.problem_of(robot, spec, data)
             return spec.model, _nonlinear(setup, prob, spec, fastfit.first_order(prob, spec)), "exact"
         spec = setup.complete_fit
         assert spec is not None
@@ -436,6 +467,52 @@ def _one_draw(setup: StudySetup, k: int, rng: np.random.Generator, models: _Mode
         rms[strategy] = float(np.sqrt(np.mean(e**2)))
         mx[strategy] = float(np.max(e))
     return DrawResult(index=k, tcp_rms_mm=rms, tcp_max_mm=mx, failures=failures, samples=samples)
+
+
+def _measure(
+    setup: StudySetup,
+    truth: RobotModel,
+    dk: FloatArray,
+    noise: FloatArray,
+    noise_rot: FloatArray | None,
+    play: FloatArray | None,
+    k: int,
+) -> Measurements:
+    """What the drawn robot ``dk`` gives at the plan: measured = model + play + sag + noise.
+
+    Poses: the TCP (and plate rotation) at the plan's joints. Heights: the joints at which the drawn
+    robot's TCP is on the surface above each plan pose (its exact inverse), and the surface's height with
+    the probe's noise; the play and the sag of calibration enter as the height the TCP is off by.
+    """
+    q = setup.plan_q
+    if setup.measure == "heights":
+        assert setup.surface_points is not None and setup.surface_mm is not None  # set for heights
+        q_touch = truth.inverse_joints(setup.surface_points, dk, q_start=q)
+        z = setup.surface_mm + noise[:, 0]
+        if setup.sag_calibration is not None:
+            z = z + setup.sag_calibration[0][:, 2]
+        if play is not None:
+            z = z + play[:, 2]
+        return Measurements(
+            q=np.zeros((0, q.shape[1])),
+            position=None,
+            rotvec=None,
+            source=f"draw {k}",
+            heights=Heights(q=q_touch, z=z, source=f"draw {k} heights"),
+        )
+    sol = truth.forward_pose(q, dk)
+    tcp, R = sol.tcp.copy(), sol.R
+    if setup.sag_calibration is not None:
+        tcp += setup.sag_calibration[0]
+        R = rotation_matrix(setup.sag_calibration[1]) @ R
+    if play is not None:
+        tcp += play
+    return Measurements(
+        q=q.copy(),
+        position=tcp + noise,
+        rotvec=rotation_vector(rotation_matrix(noise_rot) @ R) if noise_rot is not None else None,
+        source=f"draw {k}",
+    )
 
 
 def _nonlinear(setup: StudySetup, prob: Any, spec: fastfit.FitSpec, start: FloatArray) -> FloatArray:
@@ -505,14 +582,16 @@ def predicted_floor(setup: StudySetup) -> dict[str, float]:
             "no predicted floor: the plan's measurements cannot identify the complete model (too few for "
             "its base)"
         )
-    meas = fastfit.nominal_measurements(setup.robot, setup.plan_q, "complete", spec.use_orientation)
+    meas = fastfit.nominal_measurements(
+        setup.robot, setup.plan_q, "complete", spec.use_orientation, setup.surface_mm
+    )
     prob = fastfit.problem_of(setup.robot, spec, meas)
     n = prob.layout.size
     J = prob.jacobian(np.zeros(n))
     sig_fit, _, _ = prob.rows()
     sig_true = sig_fit.copy()
-    npos = 3 * setup.plan_q.shape[0]
-    sig_true[:npos] = np.repeat(setup.pose_sigma_mm, 3)
+    if meas.n_poses:  # the point rows come first (heights: one sigma, the probe's)
+        sig_true[: 3 * meas.n_poses] = np.repeat(setup.pose_sigma_mm, 3)
     base = list(spec.base)
     A = J[:, base] / sig_fit[:, None]
     Ainv = np.linalg.pinv(A)  # (A^T W A)^-1 A^T W^(1/2), A already weighted

@@ -34,7 +34,7 @@ import scipy.optimize
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.linear import identify_linear, triangular_factor
 from pkmcal.identification.problem import Problem
-from pkmcal.io.measurements import Measurements
+from pkmcal.io.measurements import Heights, Measurements
 from pkmcal.params import FloatArray
 from pkmcal.robots import as_model
 from pkmcal.robots.base import Robot
@@ -58,6 +58,8 @@ class FitSpec:
         The noise the rows are weighted with (identify's ``sigma_mm`` and ``sigma_deg``).
     base : tuple of int
         The identifiable base at the nominal robot (:func:`structural_base`).
+    sigma_height_mm : float or None
+        The noise of a height (mm) for heights, ``None`` for poses.
     """
 
     model: str
@@ -65,13 +67,26 @@ class FitSpec:
     sigma_mm: float
     sigma_rad: float
     base: tuple[int, ...]
+    sigma_height_mm: float | None = None
 
 
-def nominal_measurements(robot: Robot, q: FloatArray, model: str, use_orientation: bool) -> Measurements:
-    """What the nominal robot measures at ``q``: its TCP (and plate orientation), noise-free."""
-    sol = as_model(robot, model).forward_pose(q)
+def nominal_measurements(
+    robot: Robot, q: FloatArray, model: str, use_orientation: bool, surface_mm: float | None = None
+) -> Measurements:
+    """What the nominal robot measures at ``q``: its TCP (and plate orientation), noise-free; or, with
+    ``surface_mm``, the heights of a surface at that height touched at joints ``q``."""
+    qa = np.asarray(q, dtype=float)
+    if surface_mm is not None:
+        return Measurements(
+            q=np.zeros((0, qa.shape[1])),
+            position=None,
+            rotvec=None,
+            source="nominal",
+            heights=Heights(q=qa.copy(), z=np.full(qa.shape[0], float(surface_mm)), source="nominal heights"),
+        )
+    sol = as_model(robot, model).forward_pose(qa)
     return Measurements(
-        q=np.asarray(q, dtype=float).copy(),
+        q=qa.copy(),
         position=sol.tcp,
         rotvec=rotation_vector(sol.R) if use_orientation else None,
         source="nominal",
@@ -79,17 +94,27 @@ def nominal_measurements(robot: Robot, q: FloatArray, model: str, use_orientatio
 
 
 def structural_base(
-    robot: Robot, q: FloatArray, model: str, use_orientation: bool, sigma_mm: float, sigma_rad: float
+    robot: Robot,
+    q: FloatArray,
+    model: str,
+    use_orientation: bool,
+    sigma_mm: float,
+    sigma_rad: float,
+    surface_mm: float | None = None,
 ) -> FitSpec:
-    """The base ``identify``'s first-order step finds for measurements at ``q`` of a robot near nominal.
+    """The base ``identify``'s first-order step finds for measurements at ``q`` of a robot near nominal
+    (heights of the surface ``surface_mm``, with the noise ``sigma_mm``, when given).
 
     Raises
     ------
     PkmcalError
         For too few measurements for the base.
     """
-    meas = nominal_measurements(robot, q, model, use_orientation)
-    prob = Problem(robot, meas, model, use_orientation, None, False, sigma_mm, sigma_rad)
+    meas = nominal_measurements(robot, q, model, use_orientation, surface_mm)
+    height = None if surface_mm is None else sigma_mm
+    prob = Problem(
+        robot, meas, model, use_orientation, None, False, sigma_mm, sigma_rad, sigma_height_mm=height
+    )
     zero = np.zeros(prob.layout.size)
     sig, units, _ = prob.rows()
     lin = identify_linear(prob.jacobian(zero), prob.residual(zero), prob.layout, sig, units)
@@ -99,13 +124,22 @@ def structural_base(
         sigma_mm=sigma_mm,
         sigma_rad=sigma_rad,
         base=lin.identifiability.base,
+        sigma_height_mm=height,
     )
 
 
 def problem_of(robot: Robot, spec: FitSpec, measurements: Measurements) -> Problem:
     """The identification problem of ``spec`` for ``measurements`` (base frame, no priors)."""
     return Problem(
-        robot, measurements, spec.model, spec.use_orientation, None, False, spec.sigma_mm, spec.sigma_rad
+        robot,
+        measurements,
+        spec.model,
+        spec.use_orientation,
+        None,
+        False,
+        spec.sigma_mm,
+        spec.sigma_rad,
+        sigma_height_mm=spec.sigma_height_mm,
     )
 
 
