@@ -163,8 +163,12 @@ def first_order(problem: Problem, spec: FitSpec) -> FloatArray:
 def nonlinear(
     problem: Problem, spec: FitSpec, start: FloatArray, max_evaluations: int | None = None
 ) -> FloatArray:
-    """The exact model fitted on the base by Levenberg-Marquardt from ``start`` (n,), the other errors held
-    at their value in ``start``; errors (n,).
+    """The exact model fitted on the base by Levenberg-Marquardt (``scipy.optimize.least_squares``,
+    identify's settings: ``x_scale="jac"``, tolerances :data:`FIT_TOL`) from ``start`` (n,), the other
+    errors held at their value in ``start``; errors (n,).
+
+    (A Gauss-Newton loop with step halving was tried instead: on this machine it was not faster, 0.12-0.44
+    s against 0.12-0.20 s at 60 poses, and fell back to this in a third of the fits.)
 
     Raises
     ------
