@@ -52,9 +52,11 @@ def _worker_memory(run: Any) -> dict[str, Any]:
         out[w] = {
             "batches": len(rss),
             "rss_mb_after_first_batch": rss[0] / 2**20,
+            "rss_mb_at_half": rss[len(rss) // 2] / 2**20,
             "rss_mb_max": max(rss) / 2**20,
             "rss_mb_last": rss[-1] / 2**20,
             "growth_first_to_last": (rss[-1] - rss[0]) / rss[0],
+            "growth_half_to_last": (rss[-1] - rss[len(rss) // 2]) / rss[len(rss) // 2],
         }
     return out
 

@@ -301,6 +301,21 @@ def test_default_batch_size_and_batches():
     assert batches_of([5, 1, 2, 9, 3], 2) == [[1, 2], [3, 5], [9]]
 
 
+@dataclass(frozen=True)
+class FlakySetup(FakeSetup):
+    marker: str = ""
+
+
+def flaky_draws(setup: FlakySetup, seed: int, indices: Sequence[int]) -> list[DrawResult]:
+    """Raises the first time it sees draw 5 (the marker file says it did): a transient failure."""
+    import os
+
+    if 5 in indices and not os.path.exists(setup.marker):
+        open(setup.marker, "w").close()
+        raise OSError("connection reset")
+    return fake_draws(setup, seed, indices)
+
+
 def test_dask_cluster_equals_sync(tmp_path):
     """Through dask.distributed (an in-process 2-worker cluster at its address), the rows equal sync's
     bit for bit, a failing batch is named and the study resumes."""
@@ -310,7 +325,7 @@ def test_dask_cluster_equals_sync(tmp_path):
 
     run_study(FakeSetup(), fake_draws, draws=24, seed=2, out_dir=tmp_path / "sync", scheduler="sync")
     with LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None, silence_logs=logging.ERROR
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0", silence_logs=logging.ERROR
     ) as cluster:
         run = run_study(
             FakeSetup(),
@@ -342,7 +357,15 @@ def test_dask_cluster_equals_sync(tmp_path):
             scheduler=cluster.scheduler_address,
             resume=True,
         )
+        # A task that raised once is run again (retries): the study completes with the same rows.
+        flaky = FlakySetup(marker=str(tmp_path / "raised-once"))
+        run_study(
+            flaky, flaky_draws, draws=24, seed=2, out_dir=tmp_path / "flaky",
+            scheduler=cluster.scheduler_address, batch_size=3, retries=1,
+        )  # fmt: skip
+        assert (tmp_path / "raised-once").exists()
     _same(_rows(tmp_path / "sync")[1], _rows(tmp_path / "dask")[1])
+    _same(_rows(tmp_path / "sync")[1], _rows(tmp_path / "flaky")[1])
     cut = _rows(tmp_path / "cut")[1]
     assert cut["draw"] == list(range(40))
     assert cut["nonlinear_rms"][:24] == _rows(tmp_path / "sync")[1]["nonlinear_rms"]

@@ -17,7 +17,9 @@ The setup (robot, plan, tolerances, ...) is sent to the workers once (``client.s
 broadcast=True)``), each task is a batch of draws, finished batches come back through
 ``distributed.as_completed`` and are written to the study directory at once
 (:func:`pkmcal.montecarlo.results.write_batch`), so an interrupted study loses no finished batch. A task
-whose worker is lost is run again (``retries``). Draw ``k`` always gets the same random numbers (the batch
+whose worker is lost is rescheduled on another by the Dask scheduler (up to its
+``distributed.scheduler.allowed-failures``, 3 by default); a task that raised is run again ``retries``
+times (a transient failure: a full disk, a lost connection) before the study stops. Draw ``k`` always gets the same random numbers (the batch
 function's contract), so the results do not depend on the scheduler, the number of workers, the batch size
 or on how often the study was interrupted and resumed.
 """
@@ -51,7 +53,7 @@ PINNED_ENV: dict[str, str] = {
 TASKS_PER_WORKER = 8
 #: ... but at most this many draws per task (a lost task costs at most this many draws again).
 MAX_BATCH = 50
-#: Default number of retries of a task whose worker was lost.
+#: Default number of times a task that raised is run again (a lost worker is the scheduler's business).
 RETRIES = 2
 
 
@@ -251,6 +253,7 @@ def _dask_client(scheduler: str, workers: int | None) -> Iterator[tuple[Any, Eng
             processes=True,
             env=dict(PINNED_ENV),
             silence_logs=logging.ERROR,
+            dashboard_address=":0",  # a free port (8787 may be another cluster's); the address is printed
         )
         try:
             with Client(cluster) as client:
@@ -342,7 +345,8 @@ def run_study(
     provenance : mapping, optional
         Recorded in ``study.json`` but not compared (version, command line, time).
     retries : int
-        Times a task is run again when its worker is lost (or it raised).
+        Times a task that raised is run again before the study stops (a task whose worker is lost is
+        rescheduled by the Dask scheduler in any case). Ignored by ``"sync"``.
     progress : callable, optional
         Called with a :class:`Progress` after each batch written (and once before the first).
     on_start : callable, optional
