@@ -19,9 +19,9 @@ broadcast=True)``), each task is a batch of draws, finished batches come back th
 (:func:`pkmcal.montecarlo.results.write_batch`), so an interrupted study loses no finished batch. A task
 whose worker is lost is rescheduled on another by the Dask scheduler (up to its
 ``distributed.scheduler.allowed-failures``, 3 by default); a task that raised is run again ``retries``
-times (a transient failure: a full disk, a lost connection) before the study stops. Draw ``k`` always gets the same random numbers (the batch
-function's contract), so the results do not depend on the scheduler, the number of workers, the batch size
-or on how often the study was interrupted and resumed.
+times (a transient failure: a full disk, a lost connection) before the study stops. Draw ``k`` always
+gets the same random numbers (the batch function's contract), so the results do not depend on the
+scheduler, the number of workers, the batch size or on how often the study was interrupted and resumed.
 """
 
 from __future__ import annotations
