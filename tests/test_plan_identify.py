@@ -200,6 +200,13 @@ def test_bad_plan_files(calibration, planned, tmp_path):
     )  # fmt: skip
     assert res.exit_code != 0 and "not a readable JSON plan summary" in str(res.exception)
     assert not (tmp_path / "c.json").exists()
+    res = CliRunner().invoke(
+        app,
+        ["identify", "--robot", str(IRB), "--measurements", str(planned["dir"] / "meas.csv"), "--out",
+         str(tmp_path / "c.json"), "--plan", str(planned["dir"] / "cal.json"), "--validate", "none"],
+    )  # fmt: skip
+    assert res.exit_code != 0 and "not a plan summary" in str(res.exception)
+    assert not (tmp_path / "c.json").exists()
 
 
 def test_strict_counts_the_plan_warnings(calibration, planned, tmp_path):

@@ -573,6 +573,16 @@ def identify_cmd(
         _finite("--sigma-distance-mm", sigma_distance_mm, positive=True)
     _finite("--outlier-threshold", outlier_threshold, positive=True)
     validation = workflow.Validation.parse(validate)
+    plan_data = None
+    if plan is not None:  # read before the identification: a bad file fails at once
+        import json
+
+        try:
+            plan_data = json.loads(plan.read_text(encoding="utf-8-sig"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise PkmcalError(f"--plan {plan}: not a readable JSON plan summary ({exc})") from None
+        if not isinstance(plan_data, dict) or "predicted" not in plan_data:
+            raise PkmcalError(f"--plan {plan}: not a plan summary (pkmcal plan's .json: no key 'predicted')")
     fixed = _parse_assignments(_names(fix), "--fix", with_std=False)
     priors = _parse_assignments(_names(prior), "--prior", with_std=True)
     subset = _names(only) or None
@@ -632,15 +642,9 @@ def identify_cmd(
     if cal.record is None:
         raise PkmcalError("identify returned a calibration without its record")  # identify always records
     record = replace(cal.record, provenance=_with_command(cal.record.provenance), registration=reg_record)
-    if plan is not None:
-        import json
-
+    if plan is not None and plan_data is not None:
         from pkmcal.planning.compare import compare_with_plan
 
-        try:
-            plan_data = json.loads(plan.read_text(encoding="utf-8-sig"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise PkmcalError(f"--plan {plan}: not a readable JSON plan summary ({exc})") from None
         comparison, plan_warnings = compare_with_plan(cal, meas, plan_data, str(plan))
         every = (*(record.warnings or ()), *plan_warnings)
         record = replace(
