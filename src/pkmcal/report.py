@@ -28,10 +28,10 @@ from typing import IO, Any
 
 import matplotlib
 import numpy as np
-import scipy.stats
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
+from pkmcal.chi2 import chi_cdf, chi_ppf
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.result import (
     CalibrationRecord,
@@ -228,7 +228,7 @@ def _histogram_figure(rec: CalibrationRecord, after: FloatArray) -> Figure:
         k, m = int(rows), int(rows) * n
         p = rec.nonlinear.n_free if rec.nonlinear is not None else rec.identifiability.rank
         shrink = math.sqrt(max(m - p, 1) / m)
-        expected = n * np.diff(scipy.stats.chi.cdf(bins * math.sqrt(k) / shrink, k))
+        expected = n * np.diff(chi_cdf(bins * math.sqrt(k) / shrink, k))
         ax.stairs(
             expected, bins, color="k", lw=1.4, label=f"expected for noise of the stated σ ({k} rows/pose)"
         )
@@ -499,7 +499,7 @@ def _validation_points(scores: ValidationScores) -> tuple[list[str], FloatArray,
 
 
 #: Quantiles of ``|e| / sqrt(E|e|^2)`` for an isotropic 3-D Gaussian error ``e``: chi(3) / sqrt(3).
-_CHI3_BAND = tuple(float(scipy.stats.chi.ppf(p, 3) / math.sqrt(3)) for p in (0.025, 0.975))
+_CHI3_BAND = tuple(chi_ppf(p, 3) / math.sqrt(3) for p in (0.025, 0.975))
 
 
 def _validation_figure(val: ValidationScores) -> Figure:

@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-import scipy.stats
 from numpy.typing import ArrayLike
 
+from pkmcal.chi2 import chi2_median
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.nonlinear import Convergence
 from pkmcal.identification.registration import RegistrationCovariance
@@ -1042,7 +1042,7 @@ class CalibrationRecord:
         if after.size == 0:
             return None
         k = LEGACY_OUTLIER_ROWS
-        typical = max(1.0, float(np.median(after)) / math.sqrt(float(scipy.stats.chi2.median(k)) / k))
+        typical = max(1.0, float(np.median(after)) / math.sqrt(chi2_median(k) / k))
         return float(out.threshold) * typical
 
 

@@ -16,8 +16,8 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
-import scipy.stats
 
+from pkmcal.chi2 import chi2_cdf, chi2_median, chi2_sf
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.calibration import (
     DEFAULT_SIGMA_DEG,
@@ -659,7 +659,7 @@ def _typical(stat: FloatArray, rows_per_pose: int) -> float:
     """The median pose statistic relative to what pure noise gives for an RMS over ``rows_per_pose``
     standardised residuals (``sqrt(median(chi2_k) / k)``), at least 1."""
     k = max(1, rows_per_pose)
-    return max(1.0, float(np.median(stat)) / float(np.sqrt(scipy.stats.chi2.median(k) / k)))
+    return max(1.0, float(np.median(stat)) / float(np.sqrt(chi2_median(k) / k)))
 
 
 def _flag(stat: FloatArray, threshold: float, rows_per_pose: int = 3) -> set[int]:
@@ -1215,7 +1215,7 @@ def check_sigma0(sigma0: float, dof: int) -> CalibrationWarning | None:
         return None
     chi2 = dof * sigma0**2
     if sigma0 > SIGMA0_RANGE[1]:
-        p = float(scipy.stats.chi2.sf(chi2, dof))
+        p = float(chi2_sf(chi2, dof))
         if p < SIGMA0_P:
             return _warning(
                 "sigma0-high",
@@ -1226,7 +1226,7 @@ def check_sigma0(sigma0: float, dof: int) -> CalibrationWarning | None:
                 "residuals, the units (mm, degrees) and the robot file",
             )
     elif sigma0 < SIGMA0_RANGE[0]:
-        p = float(scipy.stats.chi2.cdf(chi2, dof))
+        p = float(chi2_cdf(chi2, dof))
         if p < SIGMA0_P:
             return _warning(
                 "sigma0-low",
