@@ -1,12 +1,12 @@
 """Each row of the bad-input table in docs/formats.md: a clear error, exit code 2, no output file left."""
 
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from cli_runner import run_cli
 from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
 from pkmcal.io.measurements import write_measurements
 from pkmcal.io.robot_file import robot_to_toml
@@ -17,8 +17,7 @@ G = DeltaGeometry(targets=(("T1", (60.0, 0.0, -20.0)),))
 
 
 def pkmcal(*args: str | Path) -> subprocess.CompletedProcess[str]:
-    cmd = [sys.executable, "-c", "from pkmcal.cli import main; main()", *map(str, args)]
-    return subprocess.run(cmd, capture_output=True, text=True, check=False)
+    return run_cli(*args)
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ import copy
 import csv
 import json
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
+from cli_runner import run_cli
 from pkmcal import PkmcalError
 from pkmcal.identification.result import (
     CalibrationRecord,
@@ -63,14 +63,12 @@ CASES: dict[str, tuple[str, list[str]]] = {
 }  # fmt: skip
 
 
-def pkmcal(*args: str | Path, cwd: Path) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-c", "from pkmcal.cli import main; main()", *map(str, args)]
-    return subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def pkmcal(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return run_cli(*args, cwd=cwd)
 
 
-def finish(proc: subprocess.Popen[str]) -> None:
-    out, err = proc.communicate()
-    assert proc.returncode == 0, (proc.args, out, err)
+def finish(proc: subprocess.CompletedProcess[str]) -> None:
+    assert proc.returncode == 0, (proc.args, proc.stdout, proc.stderr)
 
 
 def transform_csv(source: Path, target: Path, change: Any) -> None:

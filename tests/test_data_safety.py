@@ -8,23 +8,17 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from cli_runner import run_cli
 
 ROBOT = Path(__file__).resolve().parents[1] / "examples" / "irb360.toml"
 
 
 def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-c", "from pkmcal.cli import main; main()", *args],
-        capture_output=True,
-        text=True,
-        check=False,
-        cwd=cwd,
-        env=os.environ | {"COLUMNS": "250"},  # help text on one line per option
-    )
+    return run_cli(*args, cwd=cwd, env=os.environ | {"COLUMNS": "250"})  # help text on one line per option
 
 
 @pytest.fixture(scope="module")

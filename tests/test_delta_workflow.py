@@ -2,7 +2,6 @@
 
 import json
 import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
+from cli_runner import run_cli
 from pkmcal.identification.calibration import workspace_joints
 from pkmcal.io.measurements import write_targets
 from pkmcal.io.robot_file import robot_to_toml
@@ -18,8 +18,7 @@ from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 
 
 def pkmcal(*args: str | Path) -> subprocess.CompletedProcess[str]:
-    cmd = [sys.executable, "-c", "from pkmcal.cli import main; main()", *map(str, args)]
-    return subprocess.run(cmd, capture_output=True, text=True, check=False)
+    return run_cli(*args)
 
 
 def ok(*args: str | Path) -> str:

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from cli_runner import run_cli
 from pkmcal.io.measurements import write_targets
 from pkmcal.io.robot_file import load_robot
 from pkmcal.params import FloatArray
@@ -46,8 +46,7 @@ q_max_mm = 600
 
 
 def pkmcal(*args: str | Path) -> subprocess.CompletedProcess[str]:
-    cmd = [sys.executable, "-c", "from pkmcal.cli import main; main()", *map(str, args)]
-    return subprocess.run(cmd, capture_output=True, text=True, check=False)
+    return run_cli(*args)
 
 
 def ok(*args: str | Path) -> str:
