@@ -15,6 +15,7 @@ import pytest
 import scipy.stats
 
 from cli_runner import run_cli
+from figure_digest import digest_figures, figure_count
 from pkmcal import PkmcalError
 from pkmcal.identification.result import (
     CalibrationRecord,
@@ -209,9 +210,11 @@ def test_the_cases_cover_every_part_of_the_file(files: dict[str, Path]) -> None:
 def test_the_report_renders_the_same_from_the_dict_and_the_record(files: dict[str, Path], case: str) -> None:
     data = parsed(files[case])
     rec = read_calibration(data)
-    html = render_report(data)
-    assert render_report(rec) == html
-    assert render_report(read_calibration(write_calibration(rec))) == html
+    with digest_figures():  # the figures' contents compared, without drawing them (tests/figure_digest.py)
+        html = render_report(data)
+        assert render_report(rec) == html
+        assert render_report(read_calibration(write_calibration(rec))) == html
+    assert figure_count(html) >= 4
 
 
 # ------------------------------------------------------------------------------------- the typed record
@@ -404,7 +407,8 @@ def test_unknown_keys_are_kept_at_any_depth_and_written_back(files: dict[str, Pa
     }
     assert rec.options.priors["l12"].std == 0.1
     assert write_calibration(rec) == {"format_version": 1, **extended}
-    assert render_report(extended) == render_report(data | {"priors": extended["priors"]})
+    with digest_figures():
+        assert render_report(extended) == render_report(data | {"priors": extended["priors"]})
 
 
 # ------------------------------------------------------------------------------------------ bad files

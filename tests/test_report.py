@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from figure_digest import digest_figures, figure_count
 from pkmcal import PkmcalError, identify
 from pkmcal.compensation import tcp_standard_deviation
 from pkmcal.identification.calibration import (
@@ -89,6 +90,13 @@ def images(text: str) -> list[bytes]:
     ]
 
 
+def text_of(data: Any) -> str:
+    """The report of ``data`` with its figures digested, not drawn (tests/figure_digest.py): for tests of
+    what the report says; the figures themselves are drawn in the tests that use :func:`render_report`."""
+    with digest_figures():
+        return render_report(data)
+
+
 def section(text: str, name: str) -> str:
     """The HTML of section ``name``: from its heading to the next one."""
     start = text.index(f"<h2>{name}</h2>")
@@ -143,7 +151,8 @@ def test_write_report_is_atomic(
     tmp_path: Path, calibration: dict[str, Any], decorated_calibration: dict[str, Any], decorated: str
 ) -> None:
     out = tmp_path / "report.html"
-    write_report(decorated_calibration, out)
+    with digest_figures():
+        write_report(decorated_calibration, out)
     assert out.read_text(encoding="utf-8") == decorated
     assert [p.name for p in tmp_path.iterdir()] == ["report.html"]
     with pytest.raises(PkmcalError, match="rank"):
@@ -178,9 +187,9 @@ def test_first_order_position_only_renders(measurements: Any) -> None:
 
 
 def test_validation_not_run_or_skipped(calibration: dict[str, Any]) -> None:
-    assert "<p>not run</p>" in render_report(calibration | {"validation": {"kind": "none"}})
+    assert "<p>not run</p>" in text_of(calibration | {"validation": {"kind": "none"}})
     skipped = {"kind": "kfold", "value": 5, "skipped": "a training fold <could not> be identified"}
-    text = render_report(calibration | {"validation": skipped})
+    text = text_of(calibration | {"validation": skipped})
     assert "skipped: a training fold &lt;could not&gt; be identified" in text
     assert "achieved RMS" not in text
 
@@ -195,7 +204,7 @@ def test_frame_estimate_warning_is_prominent_and_escaped(calibration: dict[str, 
         "base_from_tracker_translation_mm": [1.0, 2.0, 3.5],
         "parameters": [{"name": "frame_tz", "value": 3.5, "std": None, "unit": "mm", "identifiable": False}],
     }
-    text = render_report(calibration | {"frame_estimate": frame})
+    text = text_of(calibration | {"frame_estimate": frame})
     top = text[: text.index("<h2>Summary</h2>")]
     assert top.count('<div class="warning">⚠ frame estimate: frame_tz &lt;cannot&gt;') == 1
     assert section(text, "Frame estimate").count('<div class="warning">') == 1
@@ -215,8 +224,8 @@ def test_dropped_poses_keep_their_labels(calibration: dict[str, Any]) -> None:
     dropped = pr | {
         key: [pr[key][k] for k in keep] for key in ("before_sigma", "after_sigma", "before_mm", "after_mm")
     }
-    text = render_report(calibration | {"pose_residuals": dropped})
-    assert len(images(text)) == 6
+    text = text_of(calibration | {"pose_residuals": dropped})
+    assert figure_count(text) == 6
     assert row_of(section(text, "Residuals"), "6").startswith("<tr><td>6</td>")  # labels kept
     assert "<td>5</td>" not in section(text, "Residuals")
     broken = pr | {"after_sigma": pr["after_sigma"][:-3]}
@@ -248,12 +257,12 @@ def decorated_calibration(calibration: dict[str, Any]) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def decorated(decorated_calibration: dict[str, Any]) -> str:
-    return render_report(decorated_calibration)
+    return text_of(decorated_calibration)
 
 
 @pytest.fixture(scope="module")
 def old_report(calibration: dict[str, Any]) -> str:
-    return render_report(old_format(calibration))
+    return text_of(old_format(calibration))
 
 
 def test_verdict_and_warnings_are_at_the_top_and_escaped(decorated: str) -> None:
@@ -280,7 +289,7 @@ def test_old_file_renders_without_the_new_keys(old_report: str) -> None:
     assert "the calibration file records no creation time" in row_of(text, "report written")
     assert "no per-pose residuals in millimetres" in text
     assert "This file has no per-point validation values" in text
-    assert len(images(text)) == 5  # sigma bars, histogram, validation bars, TCP, correlation (no mm bars)
+    assert figure_count(text) == 5  # sigma bars, histogram, validation bars, TCP, correlation (no mm bars)
     assert "Cannot compute the TCP error" not in text
 
 
@@ -365,7 +374,7 @@ def test_classical_calibration_says_what_its_prediction_leaves_out(measurements:
     g, m = measurements
     cal = identify(g, replace(m, rotvec=None), model="simplified", sigma_mm=0.01, sigma_deg=0.002)
     verdict = "ok: fit consistent with the stated noise"
-    text = render_report(cal.info | {"verdict": verdict, "warnings": []})
+    text = text_of(cal.info | {"verdict": verdict, "warnings": []})
     assert f'<div class="verdict ok">✔ verdict: {verdict}</div>' in text
     assert '<ul class="warnings">' not in text
     assert "the classical virtual-rod model cannot represent every error" in text
@@ -373,6 +382,25 @@ def test_classical_calibration_says_what_its_prediction_leaves_out(measurements:
 
 
 def test_tcp_section_explains_a_file_it_cannot_use(calibration: dict[str, Any]) -> None:
-    text = render_report({k: v for k, v in calibration.items() if k != "robot"})
+    text = text_of({k: v for k, v in calibration.items() if k != "robot"})
     assert "Cannot compute the TCP error over the workspace from this file: calibration: missing key" in text
     assert "No robot recorded in this file." in text
+
+
+def test_figure_digests_see_the_data() -> None:
+    """The stand-in of tests/figure_digest.py tells figures apart by what they draw."""
+    from matplotlib.figure import Figure
+
+    from figure_digest import figure_digest
+
+    def bars(heights: list[float], title: str = "t") -> Figure:
+        fig = Figure()
+        ax = fig.subplots()
+        ax.bar([1, 2, 3], heights)
+        ax.plot([0, 1], [2, 3])
+        ax.set_title(title)
+        return fig
+
+    assert figure_digest(bars([1, 2, 3])) == figure_digest(bars([1, 2, 3]))
+    assert figure_digest(bars([1, 2, 3.5])) != figure_digest(bars([1, 2, 3]))
+    assert figure_digest(bars([1, 2, 3], "u")) != figure_digest(bars([1, 2, 3]))
