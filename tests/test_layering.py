@@ -27,9 +27,9 @@ constant name. The rules:
    ``pkmcal.robots.base`` (the contract), so that rule 3's exception cannot close a cycle.
 5. **Studies are applications.** ``pkmcal.studies.*`` is imported only by ``pkmcal.cli`` (``pkmcal
    reproduce``) and by other studies; a generic module that imports a study imports its kind through it.
-6. **The math never prints or plots** (docs/STYLE.md): ``matplotlib`` only in ``pkmcal.plots`` and
-   ``pkmcal.report``; ``typer`` and ``rich`` only in ``pkmcal.cli`` (the package: its submodules hold
-   commands too).
+6. **The math never prints or plots** (docs/STYLE.md): ``matplotlib`` only in ``pkmcal.plots``,
+   ``pkmcal.report`` and ``pkmcal.montecarlo.figures`` (a study's figures, beside its results);
+   ``typer`` and ``rich`` only in ``pkmcal.cli`` (the package: its submodules hold commands too).
 
 Known violations that other work in progress is removing are listed in :data:`ALLOWED_FOR_NOW`; the test
 passes with them and fails on any other. An entry that is no longer needed is listed by
@@ -54,7 +54,7 @@ LOW = ("pkmcal.errors", "pkmcal.params", "pkmcal.rotations")
 ROBOTS_SHARED = ("base", "firmware", "rodplate", "rodplate_kernels")
 #: Third-party modules of the edges, and the only pkmcal modules that may import them.
 EDGE_LIBRARIES = {
-    "matplotlib": ("pkmcal.plots", "pkmcal.report"),
+    "matplotlib": ("pkmcal.plots", "pkmcal.report", "pkmcal.montecarlo.figures"),
     "typer": ("pkmcal.cli",),
     "rich": ("pkmcal.cli",),
 }

@@ -329,15 +329,9 @@ def simulate(
                 raise PkmcalError(f"--plate-targets: {exc}") from exc
     given = None
     if joints is not None:
-        # The joint columns of a poses CSV, by the measurement readers' rules (file, row and column named;
-        # extra columns ignored). To move to pkmcal.io.measurements as read_joints (not this file's).
-        from pkmcal.io import measurements as mio
+        from pkmcal.io.measurements import read_joints
 
-        j = mio._joints(truth_model.joints)
-        table = mio._data_table(joints)
-        shown = mio._columns(joints, table.header, table.data, j.names, rows=table.rows, units=j.units)
-        mio._check_degrees(joints, shown, j)
-        given = mio._internal(shown, j)
+        given = read_joints(joints, truth_model.joints)
     n_poses = (60 if poses is None else poses) if given is None else given.shape[0]
     with _progress_bar(f"simulating {n_poses} poses", n_poses >= 10_000) as progress:
         half = (lambda f: progress(0.5 * f)) if progress else None

@@ -937,6 +937,30 @@ def _data_table(p: Path) -> _Table:
     return t
 
 
+def read_joints(path: str | Path, joints: ParameterLayout | None = None) -> FloatArray:
+    """The joint columns ``q1..qn`` of a poses CSV (as ``pkmcal plan`` writes), by the measurement
+    readers' rules: the file, row and column of any bad value named, joints that look like radians
+    refused, extra columns ignored.
+
+    Parameters
+    ----------
+    path : str or Path
+    joints : ParameterLayout, optional
+        The robot's joint layout (names and units); the rotary Delta's ``q1..q3`` in deg when not given.
+
+    Returns
+    -------
+    ndarray, shape (N, n_q)
+        Joints in internal units (rad or mm).
+    """
+    p = Path(path)
+    j = _joints(joints)
+    table = _data_table(p)
+    shown = _columns(p, table.header, table.data, j.names, rows=table.rows, units=j.units)
+    _check_degrees(p, shown, j)
+    return _internal(shown, j)
+
+
 def read_heights(path: str | Path, joints: ParameterLayout | None = None) -> Heights:
     """Read a height file ``q1..qn,z`` (optional ``pose`` column with the labels).
 
