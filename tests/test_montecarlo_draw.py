@@ -537,3 +537,54 @@ def test_heights_identify_the_endstops(printer: Robot, tmp_path: Path) -> None:
     floor = mc.predicted_floor(setup)
     assert floor["unseen_rms_mm"] > 0.1  # the endstops' part the bed's heights cannot place in 3D
     assert d.tcp_rms_mm["nonlinear"] > 10 * d.tcp_rms_mm["classical"]
+
+
+@pytest.mark.benchmark
+def test_effects_table(rotary: Robot) -> None:
+    """How much each effect moves the error (docs/montecarlo-inputs.md): rotary Delta, the example
+    tolerances and tracker, 60 full poses, 50 region poses, 100 draws per line."""
+    q = plan(rotary, 60)
+    tol = load_tolerances(ROOT / "examples" / "tolerances.toml")
+    ins = load_instrument(ROOT / "examples" / "tracker.toml")
+    configs = {
+        "modelled only": Effects(),
+        "play 5 um": Effects(play_mm=0.005),
+        "play 20 um": Effects(play_mm=0.02),
+        "+5 K, steel": Effects(delta_t_k=5.0),
+        "sag 2e-4 mm/N, 1 kg": Effects(compliance_mm_per_n=2e-4, payload_kg=1.0),
+        "sag 2e-4 mm/N, 6 kg": Effects(compliance_mm_per_n=2e-4, payload_kg=6.0),
+    }
+    p95 = {}
+    lines = []
+    for name, eff in configs.items():
+        setup = mc.build_setup(
+            rotary, q, tolerances=tol, instrument=ins, effects=eff, strategies=["nonlinear"], region_poses=50
+        )
+        res = mc.run_draws(setup, 3, range(100))
+        assert not any(d.failures for d in res)
+        rms = np.array([d.tcp_rms_mm["nonlinear"] for d in res]) * 1000
+        mx = np.array([d.tcp_max_mm["nonlinear"] for d in res]) * 1000
+        p95[name] = float(np.percentile(rms, 95))
+        lines.append(
+            f"{name:22s} RMS p50 {np.median(rms):5.1f} p95 {p95[name]:5.1f} um, max p95 "
+            f"{np.percentile(mx, 95):5.1f} um"
+        )
+    print("\nnonlinear strategy, 100 draws:\n" + "\n".join(lines))
+    base = p95["modelled only"]
+    assert base < p95["play 5 um"] < p95["play 20 um"]
+    assert p95["+5 K, steel"] > 3 * base
+    # 1 kg sags the plate by about 1 um RMS: lost in the 13 um (it adds to the error vectorially).
+    assert p95["sag 2e-4 mm/N, 1 kg"] == pytest.approx(base, rel=0.03)
+    assert p95["sag 2e-4 mm/N, 6 kg"] > base + 1.0
+
+
+def test_a_failed_first_order_step_fails_both_complete_strategies(
+    small_setup: mc.StudySetup, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def singular(*args: object, **kwargs: object) -> np.ndarray:
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(fastfit, "first_order", singular)
+    d = mc.run_draws(small_setup, 0, [0])[0]
+    assert set(d.failures) == {"classical", "first-order", "nonlinear"}
+    assert set(d.tcp_rms_mm) == {"none"}

@@ -450,9 +450,9 @@ def _one_draw(setup: StudySetup, k: int, rng: np.random.Generator, models: _Mode
             return spec.model, _nonlinear(setup, prob, spec, fastfit.first_order(prob, spec)), "exact"
         spec = setup.complete_fit
         assert spec is not None
-        if "problem" not in complete:
-            complete["problem"] = fastfit.problem_of(robot, spec, meas)
-            complete["first"] = fastfit.first_order(complete["problem"], spec)
+        if "first" not in complete:  # shared by first-order and nonlinear (both set, or neither)
+            prob = fastfit.problem_of(robot, spec, meas)
+            complete.update(problem=prob, first=fastfit.first_order(prob, spec))
         if strategy == "first-order":
             return "complete", complete["first"], "approx"
         return "complete", _nonlinear(setup, complete["problem"], spec, complete["first"]), "exact"
