@@ -65,11 +65,11 @@ def test_tiny_study_through_the_cli(irb_plan, tmp_path):
     ]
     # The rows are exactly what run_draws gives for draws 0..2 of seed 5 with this setup.
     import pkmcal
-    from pkmcal.cli.study import read_plan_joints
+    from pkmcal.io.measurements import read_joints
     from pkmcal.robots import as_model
 
     robot = pkmcal.load_robot(IRB)
-    q_file = read_plan_joints(plan, as_model(robot, "complete").joints)  # as the command reads them
+    q_file = read_joints(plan, as_model(robot, "complete").joints)  # as the command reads them
     np.testing.assert_allclose(q_file, q, rtol=1e-14)
     setup = build_setup(robot, q_file, strategies=("none", "nonlinear"), region_poses=8, region_seed=5)
     direct = run_draws(setup, 5, [0, 1, 2])

@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from collections.abc import Callable
 
     from pkmcal.montecarlo.engine import EngineInfo, Progress, StudyRun
-    from pkmcal.params import FloatArray, ParameterLayout
+    from pkmcal.params import FloatArray
 
 study_app = typer.Typer(
     help="Monte-Carlo accuracy studies on Dask (docs/montecarlo.md).", no_args_is_help=True
@@ -51,25 +51,6 @@ def _tools(items: list[str] | None) -> list[list[float]]:
             raise PkmcalError(f"--tool must be three numbers x,y,z (mm, plate frame), got {item!r}")
         out.append(values)
     return out
-
-
-def read_plan_joints(path: Path, joints: ParameterLayout) -> FloatArray:
-    """The joints of a poses CSV (``q1..qn`` in the joints' display units, as ``pkmcal plan`` writes;
-    further columns, e.g. a measurement file's ``x,y,z``, are ignored), in internal units, shape (N, n).
-
-    Raises
-    ------
-    PkmcalError
-        Naming the file, row and column, as the measurement readers do.
-    """
-    # The measurement readers' table and column parsing (pkmcal.io.measurements), without their x,y,z.
-    from pkmcal.io import measurements as m
-
-    j = m._joints(joints)
-    t = m._data_table(path)
-    q_shown = m._columns(path, t.header, t.data, j.names, rows=t.rows, units=j.units)
-    m._check_degrees(path, q_shown, j)
-    return m._internal(q_shown, j)
 
 
 def _arrays_sha256(*arrays: Any) -> str:
@@ -186,7 +167,7 @@ def montecarlo_cmd(
         Path | None,
         typer.Option(
             "--effects",
-            help="Effects file (TOML: [play], [temperature], [sag]); the options below override it.",
+            help="Effects file (TOML: \\[play], \\[temperature], \\[sag]); the options below override it.",
         ),
     ] = None,
     play_mm: Annotated[
@@ -279,6 +260,7 @@ def montecarlo_cmd(
     instrument (and the effects beyond the model), calibrate with each strategy and judge the TCP errors;
     the percentiles with their uncertainty, the failures and what the error is sensitive to."""
     from pkmcal.io.files import check_paths
+    from pkmcal.io.measurements import read_joints
     from pkmcal.io.robot_file import load_robot
     from pkmcal.montecarlo import draw as mc
     from pkmcal.montecarlo.effects import load_effects
@@ -348,7 +330,7 @@ def montecarlo_cmd(
         eff = dataclasses.replace(eff, **overrides, source=source)
     model = as_model(nominal, "complete")
     if plan is not None:
-        plan_q = read_plan_joints(plan, model.joints)
+        plan_q = read_joints(plan, model.joints)
         plan_record: dict[str, Any] = {
             "file": str(plan),
             "poses": int(plan_q.shape[0]),

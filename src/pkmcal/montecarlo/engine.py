@@ -6,10 +6,12 @@ by default :func:`pkmcal.montecarlo.draw.run_draws`), so it is tested with a che
 ``"local"`` (default)
     A :class:`distributed.LocalCluster` of worker processes, one thread each, sized to the CPUs this
     process may use; BLAS, OpenMP and Numba are pinned to one thread per worker (:data:`PINNED_ENV`), so
-    workers do not compete for cores and the linear algebra is the same in every worker.
+    workers do not compete for cores and the linear algebra is the same in every worker; the workers'
+    statistical profiler is off (:data:`WORKER_CONFIG`: it made their memory grow with the run).
 an address (``"tcp://host:8786"``)
     :class:`distributed.Client` on a running cluster (``dask scheduler`` / ``dask worker``, dask-jobqueue,
-    dask-kubernetes); its workers should be started with :data:`PINNED_ENV` set.
+    dask-kubernetes); its workers should be started with :data:`PINNED_ENV` set (and
+    ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``).
 ``"sync"``
     In this process, batch after batch, without Dask (tests, debugging, profiling).
 
@@ -27,6 +29,7 @@ scheduler, the number of workers, the batch size or on how often the study was i
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import logging
 import math
 import os
@@ -49,6 +52,10 @@ PINNED_ENV: dict[str, str] = {
     "MKL_NUM_THREADS": "1",
     "NUMBA_NUM_THREADS": "1",
 }
+#: Dask configuration of the local cluster's workers: no statistical profiler. It samples the running
+#: task's stack every 10 ms and keeps the history (an hour by default): measured, a worker's memory grew
+#: 1.1 MB per 25 draws with it (207 to 244 MB over 600 draws) and stayed flat without it (206.4 MB).
+WORKER_CONFIG: dict[str, Any] = {"distributed.worker.profile.enabled": False}
 #: Default batch size: enough tasks per worker to balance the load and show progress ...
 TASKS_PER_WORKER = 8
 #: ... but at most this many draws per task (a lost task costs at most this many draws again).
@@ -247,17 +254,22 @@ def _dask_client(scheduler: str, workers: int | None) -> Iterator[tuple[Any, Eng
 
     if scheduler == "local":
         n = workers if workers is not None else usable_cpus()
-        cluster = LocalCluster(
-            n_workers=n,
-            threads_per_worker=1,
-            processes=True,
-            env=dict(PINNED_ENV),
-            silence_logs=logging.ERROR,
-            dashboard_address=":0",  # a free port (8787 may be another cluster's); the address is printed
-        )
+        dask: Any = importlib.import_module("dask")
+        with dask.config.set(WORKER_CONFIG):  # the nannies pass it on to their workers
+            cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                env=dict(PINNED_ENV),
+                silence_logs=logging.ERROR,
+                dashboard_address=":0",  # a free port (8787 may be another cluster's); the address is printed
+            )
         try:
             with Client(cluster) as client:
-                yield client, EngineInfo(scheduler, n, _dashboard(client), cluster.scheduler_address)
+                yield (
+                    client,
+                    EngineInfo(scheduler, n, _dashboard(client, local=True), cluster.scheduler_address),
+                )
         finally:
             cluster.close()
         return
@@ -279,10 +291,11 @@ def _dask_client(scheduler: str, workers: int | None) -> Iterator[tuple[Any, Eng
         yield client, EngineInfo(scheduler, n, _dashboard(client), scheduler)
 
 
-def _dashboard(client: Any) -> str | None:
-    """The dashboard's address, when the scheduler runs one (it needs bokeh)."""
+def _dashboard(client: Any, local: bool = False) -> str | None:
+    """The dashboard's address, when the scheduler runs one (its pages need bokeh: a local scheduler
+    without it serves only /health and /metrics)."""
     services = client.scheduler_info().get("services", {})
-    if "dashboard" not in services:
+    if "dashboard" not in services or (local and importlib.util.find_spec("bokeh") is None):
         return None
     link: str = client.dashboard_link
     return link
