@@ -419,7 +419,14 @@ def write_study_summary(out: Path, setup: Any, draws: int, run: StudyRun, elapse
 
     layout = results.Layout(tuple(setup.strategies), tuple(setup.sample_names))
     table = results.read_draws(out, layout)
-    summary = results.summarise(table, requested=draws, floor=mc.predicted_floor(setup))
+    try:
+        floor: dict[str, float] | None = mc.predicted_floor(setup)
+        floor_note = None
+    except PkmcalError as exc:  # the plan cannot identify the complete model: no floor to compare with
+        floor, floor_note = None, str(exc)
+    summary = results.summarise(table, requested=draws, floor=floor)
+    if floor_note is not None:
+        summary["floor_not_computed"] = floor_note
     summary["inputs"] = results.read_study(out)["inputs"]
     summary["run"] = {
         "scheduler": run.engine.scheduler,
