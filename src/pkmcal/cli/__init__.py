@@ -68,6 +68,21 @@ def _finite(option: str, value: float, *, positive: bool = False) -> float:
     return value
 
 
+def _tools(items: list[str] | None) -> list[list[float]]:
+    """``--tool x,y,z`` (mm, plate frame), repeated."""
+    out = []
+    for item in items or []:
+        parts = [p.strip() for p in item.split(",")]
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            values = []
+        if len(values) != 3 or not all(np.isfinite(v) and abs(v) <= 1e6 for v in values):
+            raise PkmcalError(f"--tool must be three numbers x,y,z (mm, plate frame), got {item!r}")
+        out.append(values)
+    return out
+
+
 def _names(items: list[str] | None) -> list[str]:
     """Values of an option that may be repeated and may hold comma-separated lists."""
     return [part.strip() for item in items or [] for part in item.split(",") if part.strip()]

@@ -15,27 +15,12 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from pkmcal.cli import _command_record, _finite, _model, _names, app, console, err_console
+from pkmcal.cli import _command_record, _finite, _model, _names, _tools, app, console, err_console
 from pkmcal.errors import PkmcalError
 
 if TYPE_CHECKING:
     from pkmcal.identification.result import CalibrationRecord
     from pkmcal.planning.constraints import LineOfSight
-
-
-def _tools(items: list[str] | None) -> list[list[float]]:
-    """``--tool x,y,z`` (mm, plate frame), repeated."""
-    out = []
-    for item in items or []:
-        parts = [p.strip() for p in item.split(",")]
-        try:
-            values = [float(p) for p in parts]
-        except ValueError:
-            values = []
-        if len(values) != 3 or not all(math.isfinite(v) and abs(v) <= 1e6 for v in values):
-            raise PkmcalError(f"--tool must be three numbers x,y,z (mm, plate frame), got {item!r}")
-        out.append(values)
-    return out
 
 
 def _triple(option: str, text: str, what: str) -> list[float]:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -20,7 +19,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from pkmcal.cli import _command_record, _names, app, console, err_console
+from pkmcal.cli import _command_record, _names, _tools, app, console, err_console
 from pkmcal.errors import PkmcalError
 
 if TYPE_CHECKING:
@@ -36,21 +35,6 @@ app.add_typer(study_app, name="study")
 
 #: Poses planned when neither --plan nor --plan-poses is given.
 DEFAULT_PLAN_POSES = 60
-
-
-def _tools(items: list[str] | None) -> list[list[float]]:
-    """``--tool x,y,z`` (mm, plate frame), repeated."""
-    out = []
-    for item in items or []:
-        parts = [p.strip() for p in item.split(",")]
-        try:
-            values = [float(p) for p in parts]
-        except ValueError:
-            values = []
-        if len(values) != 3 or not all(math.isfinite(v) and abs(v) <= 1e6 for v in values):
-            raise PkmcalError(f"--tool must be three numbers x,y,z (mm, plate frame), got {item!r}")
-        out.append(values)
-    return out
 
 
 def _arrays_sha256(*arrays: Any) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import tomllib
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -186,3 +187,30 @@ def write_with(path: Path, writer: Callable[[IO[Any]], None], binary: bool = Fal
     """Call ``writer(file)`` on a temporary file and rename it to ``path`` when it returns."""
     with atomic_open(path, "wb" if binary else "w") as fh:
         writer(fh)
+
+
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """The parsed TOML file ``path``, a ``what`` file (``"robot"``, ``"tolerance"``, ...) named in errors.
+
+    Raises
+    ------
+    PkmcalError
+        For a file that cannot be read, is not UTF-8 text (the line of the first bad byte named) or is not
+        valid TOML.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise PkmcalError(f"cannot read {what} file {p}: {exc.strerror or exc}") from exc
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise PkmcalError(
+            f"{what} file {p} is not UTF-8 text (line {line}: byte {raw[exc.start]:#04x}); save it as UTF-8"
+        ) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise PkmcalError(f"{what} file {p} is not valid TOML: {exc}") from exc

@@ -29,7 +29,6 @@ order mark. Every length of ``[geometry]`` is in millimetres: a file whose lengt
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -37,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from pkmcal.errors import PkmcalError
+from pkmcal.io.files import read_toml
 from pkmcal.params import ParameterLayout
 from pkmcal.robots import Kind, Robot, as_robot, get_kind, kinds
 
@@ -74,22 +74,7 @@ def load_robot(path: str | Path) -> Robot:
         ``[limits]``.
     """
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise PkmcalError(f"cannot read robot file {p}: {exc.strerror or exc}") from exc
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = raw[: exc.start].count(b"\n") + 1
-        raise PkmcalError(
-            f"robot file {p} is not UTF-8 text (line {line}: byte {raw[exc.start]:#04x}); save it as UTF-8"
-        ) from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise PkmcalError(f"robot file {p} is not valid TOML: {exc}") from exc
-    return robot_from_dict(data, source=str(p))
+    return robot_from_dict(read_toml(p, "robot"), source=str(p))
 
 
 def joint_layout(kind: Kind) -> ParameterLayout:

@@ -6,35 +6,13 @@ Every message names the file, the key (dotted, as in the file), the value and wh
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 from pkmcal.errors import PkmcalError
+from pkmcal.io.files import read_toml
 
-
-def read_toml(path: str | Path, what: str) -> dict[str, Any]:
-    """The parsed TOML file ``path`` (a ``what`` file, named in errors).
-
-    Raises
-    ------
-    PkmcalError
-        For a file that cannot be read, is not UTF-8 or is not valid TOML.
-    """
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise PkmcalError(f"cannot read {what} file {p}: {exc.strerror or exc}") from exc
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise PkmcalError(f"{what} file {p} is not UTF-8 text; save it as UTF-8") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise PkmcalError(f"{what} file {p} is not valid TOML: {exc}") from exc
+__all__ = ["check_keys", "number", "read_toml", "sub_table", "vector3"]
 
 
 def check_keys(table: Mapping[str, Any], allowed: set[str], source: str, where: str) -> None:
