@@ -15,12 +15,13 @@ import pytest
 from cli_runner import run_cli
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.config_priors import HOLD_FACTOR, data_std
-from pkmcal.identification.firmware_export import export_calibration
+from pkmcal.identification.firmware_export import export_calibration, export_terms
 from pkmcal.identification.problem import Problem
 from pkmcal.identification.workflow import Validation, identify
 from pkmcal.io.calibration_file import read_calibration, write_calibration
 from pkmcal.io.measurements import write_heights
 from pkmcal.robots import get_kind
+from pkmcal.robots.firmware import HEIGHTS_ONLY_WEIGHTS, XY_SEEN_WEIGHTS
 from pkmcal.robots.linear_delta import ROD_TOLERANCE_MM
 from pkmcal.robots.linear_delta.firmware.fit import fit_probe
 from pkmcal.studies.linear_delta import side_by_side as sbs
@@ -170,3 +171,18 @@ def test_an_unknown_model_lists_auto() -> None:
     with pytest.raises(PkmcalError, match="model must be one of auto, complete"):
         identify(kind.default_robot(), sbs._measurements(*sbs.simulate(PrinterStudyConfig()).sets["7"]),
                  model="virtual")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("which", "expected"), [("44", HEIGHTS_ONLY_WEIGHTS), ("44+object", XY_SEEN_WEIGHTS)]
+)
+def test_the_export_weights_follow_what_was_measured(
+    printer: sbs.Printer, which: str, expected: tuple[float, float, float]
+) -> None:
+    """Heights alone: x, y weighted down (nothing saw them); with distances, x and y were seen and the
+    heights weigh 3 times them. Each choice is in the notes."""
+    terms = export_terms(_identify(printer, which).record)  # type: ignore[attr-defined]
+    assert terms.weights == expected
+    word = "nothing in x, y" if which == "44" else "saw x and y"
+    assert any(word in n for n in terms.notes), terms.notes
+    assert export_terms(None).weights is None  # a parameters-only file: nothing known, equal weights

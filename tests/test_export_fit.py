@@ -10,7 +10,7 @@ import pytest
 from pkmcal.errors import PkmcalError
 from pkmcal.robots import as_model, get_kind
 from pkmcal.robots.base import Robot
-from pkmcal.robots.firmware import export_fit, print_volume_grid
+from pkmcal.robots.firmware import XY_SEEN_WEIGHTS, export_fit, print_volume_grid
 from pkmcal.studies.linear_delta.printer import printer_robot
 
 KIND = get_kind("linear_delta")
@@ -102,3 +102,19 @@ def test_an_error_that_is_not_the_edges_reach_is_raised_as_it_is() -> None:
     fw = KIND.firmware_named("klipper")
     with pytest.raises(PkmcalError, match=r"^bed_weight must be a finite number >= 1, got 0.5$"):
         export_fit(fw, model, np.zeros(model.layout.size), robot, bed_weight=0.5)
+
+
+def test_the_heights_weight_trades_xy_for_the_layers() -> None:
+    """XY_SEEN_WEIGHTS (z 3 times x and y) against equal weights on a printer with per-rod errors: the
+    largest height error over the volume goes down, the RMS of the horizontal errors goes up (what the
+    firmware's values cannot follow goes into XY before the layers)."""
+    robot = printer_robot()
+    model = as_model(robot, "complete")
+    rng = np.random.default_rng(5)
+    dk = 0.1 * rng.standard_normal(model.layout.size) * (np.array(model.layout.units) == "mm")
+    fw = KIND.firmware_named("klipper")
+    grid = print_volume_grid(robot, height=100.0, n=4)
+    equal = fw.fit(model, dk, robot, grid=grid, planar_motion=True, bed_weight=10.0)
+    layers = fw.fit(model, dk, robot, grid=grid, weights=XY_SEEN_WEIGHTS, planar_motion=True, bed_weight=10.0)
+    assert np.abs(layers.error[:, 2]).max() < 0.9 * np.abs(equal.error[:, 2]).max()
+    assert np.sqrt(np.mean(layers.error[:, :2] ** 2)) > np.sqrt(np.mean(equal.error[:, :2] ** 2))

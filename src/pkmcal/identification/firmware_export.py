@@ -4,11 +4,13 @@ One path for ``pkmcal export``, the printer studies and the benchmarks (docs/fir
 
 * :func:`export_terms`: the export's weights, bed plane and free motion from the calibration's record.
   Heights alone say where the nozzle is in z, not in x and y: the fit then matches the identified
-  printer's heights (:data:`~pkmcal.robots.firmware.HEIGHTS_ONLY_WEIGHTS`). A shift and a turn of the whole
-  print in the bed plane change no printed dimension, and heights and distances cannot see them at all:
-  the fit always leaves them free (``planar_motion``, the firmware's turn key kept), since a firmware that
-  cannot shift its towers would otherwise trade flatness for a motion that does not matter. An identified
-  bed plane makes the targets heights above the bed.
+  printer's heights (:data:`~pkmcal.robots.firmware.HEIGHTS_ONLY_WEIGHTS`); with x and y seen too
+  (positions or distances) the heights weigh 3 times x and y
+  (:data:`~pkmcal.robots.firmware.XY_SEEN_WEIGHTS`). A shift and a turn of the whole print in the bed plane
+  change no printed dimension, and heights and distances cannot see them at all: the fit always leaves them
+  free (``planar_motion``, the firmware's turn key kept), since a firmware that cannot shift its towers
+  would otherwise trade flatness for a motion that does not matter. An identified bed plane makes the
+  targets heights above the bed.
 * :func:`export_calibration`: :func:`pkmcal.robots.firmware.export_fit` with those terms, over the print
   volume the printer reaches with the settings it writes.
 
@@ -23,7 +25,13 @@ from dataclasses import dataclass
 from pkmcal.identification.calibration import Calibration
 from pkmcal.identification.result import CalibrationRecord
 from pkmcal.robots import get_kind
-from pkmcal.robots.firmware import HEIGHTS_ONLY_WEIGHTS, ExportResult, Firmware, export_fit
+from pkmcal.robots.firmware import (
+    HEIGHTS_ONLY_WEIGHTS,
+    XY_SEEN_WEIGHTS,
+    ExportResult,
+    Firmware,
+    export_fit,
+)
 
 __all__ = ["ExportTerms", "export_calibration", "export_terms"]
 
@@ -65,6 +73,12 @@ def export_terms(record: CalibrationRecord | None) -> ExportTerms:
         notes.append(
             f"the calibration saw {m.n_heights} heights and nothing in x, y: the fit matches its heights "
             "over the print volume (x, y weighted by 1/100); measure distances or positions for the XY part"
+        )
+    elif m.n_poses > 0 or m.n_distances > 0:
+        weights = XY_SEEN_WEIGHTS
+        notes.append(
+            "the calibration saw x and y: the fit weighs the heights over the print volume 3 times x and y "
+            "(what the firmware's values cannot follow is put in the printed shapes' XY before the layers)"
         )
     bed = None
     if record.bed is not None:

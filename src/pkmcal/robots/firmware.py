@@ -204,6 +204,14 @@ class ExportFit:
 #: where the nozzle is in z, not in x and y, so the export matches its heights and keeps x, y close to it
 #: as a tie-break (``Firmware.fit``, ``weights``).
 HEIGHTS_ONLY_WEIGHTS = (1e-2, 1e-2, 1.0)
+#: The export's weights of the x, y and z nozzle error for a calibration that saw x and y too (positions or
+#: distances). The firmware's values cannot follow a printer with per-rod errors; what they leave is split
+#: between the heights (every layer, and the first) and the printed shapes' XY by these weights. Measured on
+#: simulated printers identified from a tracker (``bench/bench_side_by_side.py``, medians of 8): equal
+#: weights left heights over the volume worse than the firmware's own 7-point probe fit (0.071 against 0.066
+#: mm, seeds 0-7; 0.063 against 0.060 on seeds 8-15), z weighted 3 leaves 0.056 and 0.050, with XY 0.145 and
+#: 0.161 mm against the firmware's 0.291 and 0.284.
+XY_SEEN_WEIGHTS = (1.0, 1.0, 3.0)
 
 
 class Firmware(abc.ABC):
