@@ -6,14 +6,9 @@ import numpy as np
 import pytest
 
 from pkmcal import PkmcalError
+from pkmcal.data import Measurements
 from pkmcal.identification.calibration import calibration_from_dict
-from pkmcal.io.measurements import (
-    Measurements,
-    read_measurements,
-    read_targets,
-    write_joints,
-    write_measurements,
-)
+from pkmcal.io.measurements import read_measurements, read_targets, write_joints, write_measurements
 from pkmcal.io.robot_file import load_robot, robot_to_dict, robot_to_toml
 from pkmcal.params import ParameterLayout
 from pkmcal.robots.rotary_delta import delta_geometry

@@ -10,12 +10,13 @@ import pytest
 
 import pkmcal
 from pkmcal import robots
+from pkmcal.data import Distances, Heights, combine_measurements
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.linear import LINEAR_RANK_TOL, analyse_identifiability
 from pkmcal.identification.problem import BED_LAYOUT, Problem
 from pkmcal.identification.workflow import Validation
 from pkmcal.io.calibration_file import read_calibration, write_calibration
-from pkmcal.io.measurements import Distances, Heights, combine_measurements, write_heights
+from pkmcal.io.measurements import write_heights
 from pkmcal.robots.base import RobotModel
 from pkmcal.simulation import random_errors, simulate_measurements
 

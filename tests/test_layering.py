@@ -27,7 +27,11 @@ constant name. The rules:
    ``pkmcal.robots.base`` (the contract), so that rule 3's exception cannot close a cycle.
 5. **Studies are applications.** ``pkmcal.studies.*`` is imported only by ``pkmcal.cli`` (``pkmcal
    reproduce``) and by other studies; a generic module that imports a study imports its kind through it.
-6. **The math never prints or plots** (docs/STYLE.md): ``matplotlib`` only in ``pkmcal.plots``,
+6. **The files above the math** (issue 20): ``pkmcal.data`` (the measured data types) imports only the
+   low layer; ``pkmcal.data``, ``pkmcal.robots``, ``pkmcal.compensation``, ``pkmcal.simulation`` and
+   ``pkmcal.identification`` never import ``pkmcal.io`` (the files read and write their types, not the
+   other way round: no cycle between identification and io).
+7. **The math never prints or plots** (docs/STYLE.md): ``matplotlib`` only in ``pkmcal.plots``,
    ``pkmcal.report`` and ``pkmcal.montecarlo.figures`` (a study's figures, beside its results);
    ``typer`` and ``rich`` only in ``pkmcal.cli`` (the package: its submodules hold commands too).
 
@@ -59,9 +63,28 @@ EDGE_LIBRARIES = {
     "rich": ("pkmcal.cli",),
 }
 
-#: ``(importing module, imported prefix)``: violations that work in progress is removing (issue 10). Each
-#: matches every import of the prefix (or below it) by that module. Empty this set as the work lands.
-ALLOWED_FOR_NOW: frozenset[tuple[str, str]] = frozenset()
+#: Modules that never import the files (rule 6).
+BELOW_FILES = (
+    "pkmcal.data",
+    "pkmcal.robots",
+    "pkmcal.compensation",
+    "pkmcal.simulation",
+    "pkmcal.identification",
+)
+
+#: ``(importing module, imported prefix)``: violations that work in progress is removing (issues 10, 20).
+#: Each matches every import of the prefix (or below it) by that module. Empty this set as the work lands.
+ALLOWED_FOR_NOW: frozenset[tuple[str, str]] = frozenset(
+    {
+        # A Calibration converts to and from its file (``info``, ``calibration_from_dict``): the codec
+        # belongs in io, the type in identification (issue 20: to be split).
+        ("pkmcal.identification.calibration", "pkmcal.io.calibration_file"),
+        # The record carries the robot table (``robot_to_dict``) and a calibration gives its robot back
+        # (``robot_from_dict``): the table's codec belongs with the robot, not with the file (issue 20).
+        ("pkmcal.identification.calibration", "pkmcal.io.robot_file"),
+        ("pkmcal.identification.workflow", "pkmcal.io.robot_file"),
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -222,6 +245,14 @@ def rule_studies(imp: Import, target: str) -> str | None:
     return "studies are applications: only pkmcal.cli (and other studies) import them"
 
 
+def rule_files_above(imp: Import, target: str) -> str | None:
+    if imp.module == "pkmcal.data" and under(target, "pkmcal") and target not in LOW:
+        return "pkmcal.data (the measured data types) imports only the low layer"
+    if any(under(imp.module, m) for m in BELOW_FILES) and under(target, "pkmcal.io"):
+        return "the files are above the math: io reads and writes these modules' types, not the other way"
+    return None
+
+
 def rule_edges(imp: Import, target: str) -> str | None:
     top = target.split(".")[0]
     if top in EDGE_LIBRARIES and not any(under(imp.module, m) for m in EDGE_LIBRARIES[top]):
@@ -235,6 +266,7 @@ RULES = {
     "robots below the workflow": rule_robots_below,
     "compensation is generic and low": rule_compensation,
     "studies are applications": rule_studies,
+    "the files above the math": rule_files_above,
     "the math never prints or plots": rule_edges,
 }
 
@@ -329,6 +361,9 @@ SYNTHETIC = [
     ("robots below the workflow", "pkmcal.robots.base", "pkmcal.identification.linear", ()),
     ("compensation is generic and low", "pkmcal.compensation", "pkmcal.robots", ()),
     ("studies are applications", "pkmcal.plots", "pkmcal.studies.planar", ()),
+    ("the files above the math", "pkmcal.identification.problem", "pkmcal.io.measurements", ()),
+    ("the files above the math", "pkmcal.simulation", "pkmcal.io", ()),
+    ("the files above the math", "pkmcal.data", "pkmcal.robots.base", ()),
     ("the math never prints or plots", "pkmcal.identification.linear", "matplotlib.pyplot", ()),
 ]
 
@@ -375,3 +410,14 @@ def test_known_imports_are_seen() -> None:
     assert ("pkmcal.robots", "pkmcal.robots.rotary_delta") in seen  # the registration
     assert ("pkmcal.studies.rotary_delta", "pkmcal.robots.rotary_delta") in seen
     assert len({imp.module for imp in IMPORTS}) >= 30
+
+
+@pytest.mark.parametrize(
+    "name", ["Measurements", "Heights", "Distances", "combine_measurements", "observation_name"]
+)
+def test_the_data_types_are_still_importable_from_io(name: str) -> None:
+    """They moved to pkmcal.data (issue 20: no files there); old imports from pkmcal.io still work."""
+    import pkmcal.data
+    import pkmcal.io.measurements
+
+    assert getattr(pkmcal.io.measurements, name) is getattr(pkmcal.data, name)

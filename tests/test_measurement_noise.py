@@ -18,11 +18,12 @@ import pytest
 import pkmcal
 from cli_runner import run_cli
 from pkmcal import robots
+from pkmcal.data import Distances, Heights, combine_measurements
 from pkmcal.identification.problem import Problem
 from pkmcal.identification.result import CalibrationRecord
 from pkmcal.identification.workflow import Validation
 from pkmcal.io.calibration_file import write_calibration
-from pkmcal.io.measurements import Distances, Heights, combine_measurements, write_heights
+from pkmcal.io.measurements import write_heights
 from pkmcal.simulation import random_errors, simulate_measurements
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -7,15 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pkmcal.data import Distances, Heights
 from pkmcal.errors import PkmcalError
-from pkmcal.io.measurements import (
-    Distances,
-    Heights,
-    read_distances,
-    read_heights,
-    write_distances,
-    write_heights,
-)
+from pkmcal.io.measurements import read_distances, read_heights, write_distances, write_heights
 from pkmcal.params import ParameterLayout
 
 IRB360 = Path(__file__).resolve().parents[1] / "examples" / "irb360.toml"

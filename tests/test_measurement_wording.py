@@ -18,8 +18,9 @@ import pytest
 import pkmcal
 from cli_runner import run_cli
 from pkmcal import robots
+from pkmcal.data import Distances, Heights
 from pkmcal.identification import workflow as wf
-from pkmcal.io.measurements import Distances, Heights, write_distances, write_heights
+from pkmcal.io.measurements import write_distances, write_heights
 from pkmcal.simulation import random_errors
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -19,11 +19,11 @@ import pytest
 import pkmcal
 from cli_runner import run_cli
 from pkmcal import robots
+from pkmcal.data import Heights, combine_measurements
 from pkmcal.identification import workflow as wf
 from pkmcal.identification.nonlinear import identify_nonlinear
 from pkmcal.identification.result import STATUSES, status_text
 from pkmcal.io.calibration_file import read_calibration
-from pkmcal.io.measurements import Heights, combine_measurements
 from pkmcal.params import ParameterLayout
 from pkmcal.simulation import random_errors
 

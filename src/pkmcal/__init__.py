@@ -18,6 +18,7 @@ if TYPE_CHECKING:
         predicted_pose_error,
         tcp_standard_deviation,
     )
+    from pkmcal.data import Distances, Heights, Measurements, combine_measurements
     from pkmcal.errors import PkmcalError
     from pkmcal.identification.calibration import Calibration
     from pkmcal.identification.linear import (
@@ -28,16 +29,7 @@ if TYPE_CHECKING:
         identify_linear,
     )
     from pkmcal.identification.workflow import Validation, identify
-    from pkmcal.io.measurements import (
-        Distances,
-        Heights,
-        Measurements,
-        combine_measurements,
-        read_distances,
-        read_heights,
-        read_measurements,
-        read_targets,
-    )
+    from pkmcal.io.measurements import read_distances, read_heights, read_measurements, read_targets
     from pkmcal.io.robot_file import load_robot
     from pkmcal.params import ParameterLayout
     from pkmcal.robots import Robot, RobotModel, get_kind, kinds

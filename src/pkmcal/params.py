@@ -118,7 +118,7 @@ def pose_error(template: str, index: int, count: int, noun: str = "pose") -> Pkm
     files do. ``{pose}`` in ``template`` becomes ``"pose 3"`` (``index`` 2; ``"the pose"`` for a batch of
     one), which is the pose's label when the batch is a whole measurement file without a ``pose`` column. The
     error keeps ``template``, ``index`` and ``noun`` so that a caller that knows the poses' labels (the
-    file's rows or ``pose`` column, :attr:`pkmcal.io.measurements.Measurements.labels`) can say it in the
+    file's rows or ``pose`` column, :attr:`pkmcal.data.Measurements.labels`) can say it in the
     file's terms with :func:`relabel_pose`.
 
     Parameters

@@ -14,8 +14,8 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from pkmcal.data import Measurements
 from pkmcal.errors import PkmcalError
-from pkmcal.io.measurements import Measurements
 from pkmcal.params import FloatArray, ParameterLayout
 from pkmcal.robots import as_model
 from pkmcal.robots.base import Pose, RobotModel

@@ -594,19 +594,14 @@ def identify_cmd(
     calibration file."""
     from dataclasses import replace
 
+    from pkmcal.data import combine_measurements
     from pkmcal.identification import workflow
     from pkmcal.identification.problem import fit_rigid
     from pkmcal.identification.registration import rigid_fit_covariance
     from pkmcal.identification.result import RegistrationRecord
     from pkmcal.io.calibration_file import save_calibration
     from pkmcal.io.files import check_paths, output_batch
-    from pkmcal.io.measurements import (
-        combine_measurements,
-        read_distances,
-        read_heights,
-        read_measurements,
-        read_registration,
-    )
+    from pkmcal.io.measurements import read_distances, read_heights, read_measurements, read_registration
     from pkmcal.io.robot_file import load_robot
 
     if measurements is None and heights is None and distances is None:

@@ -102,8 +102,9 @@ def _run_import(
     distances_out: Path | None,
     probe_points: Path | None = None,
 ) -> None:
+    from pkmcal.data import Distances, Heights
     from pkmcal.io.files import check_paths, output_batch, write_with
-    from pkmcal.io.measurements import Distances, Heights, write_distances, write_heights
+    from pkmcal.io.measurements import write_distances, write_heights
     from pkmcal.io.robot_file import robot_to_toml
 
     check_paths(

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pkmcal.data import Measurements
 from pkmcal.identification.problem import Problem
-from pkmcal.io.measurements import Measurements
 from pkmcal.robots import get_kind
 from pkmcal.robots.base import Robot
 

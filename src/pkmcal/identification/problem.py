@@ -39,8 +39,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from pkmcal.data import Measurements
 from pkmcal.errors import PkmcalError
-from pkmcal.io.measurements import Measurements
 from pkmcal.params import FloatArray, ParameterLayout
 from pkmcal.robots import as_model, as_robot, get_kind
 from pkmcal.robots.base import Pose, Robot, RobotModel

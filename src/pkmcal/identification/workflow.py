@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 
 from pkmcal.chi2 import chi2_cdf, chi2_median, chi2_sf
+from pkmcal.data import Distances, Heights, Measurements, observation_name
 from pkmcal.errors import PkmcalError, shown
 from pkmcal.identification.calibration import (
     DEFAULT_SIGMA_DEG,
@@ -79,7 +80,6 @@ from pkmcal.identification.result import (
     ValidationResult,
     ValidationScores,
 )
-from pkmcal.io.measurements import Distances, Heights, Measurements, observation_name
 from pkmcal.params import FloatArray, ParameterLayout, relabel_pose
 from pkmcal.robots import as_model, as_robot, get_kind
 from pkmcal.robots.base import Robot, RobotModel
@@ -159,7 +159,7 @@ def identify(
         ``DeltaGeometry``).
     measurements : Measurements
         TCP positions (with plate orientations or without), or named target positions, and heights and
-        distances (:attr:`~pkmcal.io.measurements.Measurements.heights`, ``distances``), in any mix;
+        distances (:attr:`~pkmcal.data.Measurements.heights`, ``distances``), in any mix;
         joints in the kind's internal units (rad or mm). Heights and distances are base-frame data.
     model : str
         ``"auto"`` (default): the kind's default model, or its model for data without a measured position
@@ -213,7 +213,7 @@ def identify(
     Notes
     -----
     Outliers and validation folds count *observations*: a pose (its points and orientation), a height,
-    a distance (:attr:`pkmcal.io.measurements.Measurements.observation_labels`).
+    a distance (:attr:`pkmcal.data.Measurements.observation_labels`).
 
     Returns
     -------

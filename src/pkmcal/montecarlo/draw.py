@@ -50,8 +50,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from pkmcal.data import Heights, Measurements
 from pkmcal.errors import PkmcalError
-from pkmcal.io.measurements import Heights, Measurements
 from pkmcal.montecarlo import fastfit
 from pkmcal.montecarlo.effects import Effects, ball_offsets, sag_displacement
 from pkmcal.montecarlo.instrument import Instrument

@@ -31,10 +31,10 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
+from pkmcal.data import Heights, Measurements
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.linear import identify_linear, triangular_factor
 from pkmcal.identification.problem import Problem
-from pkmcal.io.measurements import Heights, Measurements
 from pkmcal.params import FloatArray
 from pkmcal.robots import as_model
 from pkmcal.robots.base import Robot

@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
+from pkmcal.data import Measurements
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.calibration import Calibration, calibration_workspace_error
 from pkmcal.identification.result import CalibrationRecord, CalibrationWarning, PlanComparison
-from pkmcal.io.measurements import Measurements
 from pkmcal.params import FloatArray
 
 #: Largest distance (joints' display units, deg or mm, Euclidean over the joints) between a measured pose

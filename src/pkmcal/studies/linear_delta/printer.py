@@ -33,11 +33,11 @@ from typing import Any
 
 import numpy as np
 
+from pkmcal.data import Distances, Heights, Measurements
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.calibration import Calibration
 from pkmcal.identification.firmware_export import export_calibration
 from pkmcal.identification.workflow import Validation, identify
-from pkmcal.io.measurements import Distances, Heights, Measurements
 from pkmcal.params import FloatArray
 from pkmcal.robots import as_model, get_kind
 from pkmcal.robots.base import Robot
