@@ -8,7 +8,8 @@ constant name. The rules:
 1. **Low layer.** ``pkmcal.errors``, ``pkmcal.params`` and ``pkmcal.rotations`` import no other pkmcal
    module except each other.
 2. **Kinds stay in their module.** A *kind module* is ``pkmcal.robots.<name>`` (module or subpackage) for
-   any ``<name>`` not in :data:`ROBOTS_SHARED`; today ``rotary_delta``, ``linear_delta`` and ``planar`` (the
+   any ``<name>`` not in :data:`ROBOTS_SHARED` (the contract, the firmware contract, the shared rod-and-plate
+   kinematics and the robot table); today ``rotary_delta``, ``linear_delta`` and ``planar`` (the
    paper's mechanism, not registered). A kind module may be imported only by
 
    * its own kind (``pkmcal.robots.<name>.*``),
@@ -53,9 +54,10 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "pkmcal"
 
 LOW = ("pkmcal.errors", "pkmcal.params", "pkmcal.rotations")
-#: Modules of ``pkmcal.robots`` that are not kinds: the contract and the rod-and-plate kinematics the two
-#: Deltas share. Any other ``pkmcal.robots.<name>`` is a kind (so a new kind is covered without an edit).
-ROBOTS_SHARED = ("base", "firmware", "rodplate", "rodplate_kernels")
+#: Modules of ``pkmcal.robots`` that are not kinds: the contract, the rod-and-plate kinematics the two
+#: Deltas share and the robot table's codec. Any other ``pkmcal.robots.<name>`` is a kind (so a new kind is
+#: covered without an edit).
+ROBOTS_SHARED = ("base", "firmware", "rodplate", "rodplate_kernels", "table")
 #: Third-party modules of the edges, and the only pkmcal modules that may import them.
 EDGE_LIBRARIES = {
     "matplotlib": ("pkmcal.plots", "pkmcal.report", "pkmcal.montecarlo.figures"),
@@ -79,10 +81,6 @@ ALLOWED_FOR_NOW: frozenset[tuple[str, str]] = frozenset(
         # A Calibration converts to and from its file (``info``, ``calibration_from_dict``): the codec
         # belongs in io, the type in identification (issue 20: to be split).
         ("pkmcal.identification.calibration", "pkmcal.io.calibration_file"),
-        # The record carries the robot table (``robot_to_dict``) and a calibration gives its robot back
-        # (``robot_from_dict``): the table's codec belongs with the robot, not with the file (issue 20).
-        ("pkmcal.identification.calibration", "pkmcal.io.robot_file"),
-        ("pkmcal.identification.workflow", "pkmcal.io.robot_file"),
     }
 )
 

@@ -310,10 +310,10 @@ def calibration_from_model(
     ------
     PkmcalError
         Naming ``source``: a model no kind has, a robot table that does not read
-        (:func:`pkmcal.io.robot_file.robot_from_dict`), a model of another kind, a parameter that is not
+        (:func:`pkmcal.robots.table.robot_from_dict`), a model of another kind, a parameter that is not
         one of the model's, in another unit or beyond :data:`MAX_CALIBRATION_VALUE`, a parameter missing.
     """
-    from pkmcal.io.robot_file import robot_from_dict
+    from pkmcal.robots.table import robot_from_dict
 
     model = identified.model
     known = _model_names()
@@ -381,7 +381,7 @@ def calibration_from_dict(data: Mapping[str, Any], source: str = "calibration") 
     What compensation needs is read by :func:`pkmcal.io.calibration_file.read_identified_model` (a full
     file or a minimal one: ``model``, ``robot``, ``parameters``) and checked by
     :func:`calibration_from_model`: the ``robot`` table is read by
-    :func:`pkmcal.io.robot_file.robot_from_dict`; ``model`` must be one of its kind's models (canonical
+    :func:`pkmcal.robots.table.robot_from_dict`; ``model`` must be one of its kind's models (canonical
     name) and ``parameters`` must hold each of its errors once, in its display unit. A full file (every
     key of :data:`pkmcal.io.calibration_file.REQUIRED_KEYS`) is also read whole
     (:func:`pkmcal.io.calibration_file.read_calibration`) into :attr:`Calibration.record`.

@@ -999,8 +999,8 @@ class CalibrationRecord:
     bed : BedEstimate or None
         The bed plane (``--bed plane`` only).
     robot : mapping or None
-        The robot table as :func:`pkmcal.io.robot_file.robot_to_dict` writes it (``kind``, ``geometry``,
-        ...; read it with :func:`pkmcal.io.robot_file.robot_from_dict`); ``None`` when the file has none.
+        The robot table as :func:`pkmcal.robots.table.robot_to_dict` writes it (``kind``, ``geometry``,
+        ...; read it with :func:`pkmcal.robots.table.robot_from_dict`); ``None`` when the file has none.
     warnings : tuple of CalibrationWarning or None
         The sanity checks that failed (``None`` in files written before the checks).
     verdict : str or None
@@ -1102,7 +1102,7 @@ class IdentifiedModel:
     model : str
         The kind's error model.
     robot : mapping
-        The robot table (:func:`pkmcal.io.robot_file.robot_from_dict` reads it).
+        The robot table (:func:`pkmcal.robots.table.robot_from_dict` reads it).
     values : mapping of str to float
         Each parameter's value, display units, in the file's order.
     units : mapping of str to str

@@ -1062,7 +1062,7 @@ def _record(
 ) -> CalibrationRecord:
     """The calibration record of one identification (without warnings and verdict: see
     :func:`sanity_warnings`, :func:`verdict`; the file's keys: ``docs/formats.md``)."""
-    from pkmcal.io.robot_file import robot_to_dict
+    from pkmcal.robots.table import robot_to_dict
 
     problem = fit.problem
     lay = problem.layout

@@ -601,7 +601,7 @@ def read_calibration(data: object, source: str = "calibration") -> CalibrationRe
     -------
     CalibrationRecord
         Keys this version does not know in :attr:`~CalibrationRecord.unknown_keys`. The robot table is kept
-        as written; :func:`pkmcal.io.robot_file.robot_from_dict` validates it when a robot is needed.
+        as written; :func:`pkmcal.robots.table.robot_from_dict` validates it when a robot is needed.
 
     Raises
     ------
