@@ -49,7 +49,7 @@ MUTANTS = (
     Mutant(
         "least-bad-first",
         "the outlier forward search drops the least bad candidate first instead of the worst",
-        "src/pkmcal/identification/workflow.py",
+        "src/pkmcal/identification/outliers.py",
         "flagged.add(int(keep[max(candidates, key=lambda c: stat[keep][c])]))",
         "flagged.add(int(keep[min(candidates, key=lambda c: stat[keep][c])]))",
         ("tests/test_outliers.py",),
@@ -57,7 +57,7 @@ MUTANTS = (
     Mutant(
         "rows-per-pose-3",
         "the typical residual assumes 3 rows per pose whatever is measured",
-        "src/pkmcal/identification/workflow.py",
+        "src/pkmcal/identification/outliers.py",
         "return int(np.median(counts[counts > 0]))",
         "return 3",
         ("tests/test_outliers.py",),

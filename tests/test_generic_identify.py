@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 
 from pkmcal import PkmcalError, Validation, identify
-from pkmcal.identification import workflow
+from pkmcal.identification import checks
 from pkmcal.identification.calibration import (
     Calibration,
     calibration_from_dict,
@@ -322,23 +322,23 @@ def test_plate_targets_on_the_effector(printer: dict[str, Any]) -> None:
 
 
 def test_sanity_checks_use_the_kind() -> None:
-    w = workflow.check_error_sizes(
+    w = checks.check_error_sizes(
         [ParameterEstimate(name="s1", value=0.02, unit="1", status="identified")], ROBOT
     )
     assert w is not None and "s1 = 0.02 1" in w.message and "/ 0.01" in w.message
     assert (
-        workflow.check_error_sizes(
+        checks.check_error_sizes(
             [ParameterEstimate(name="s1", value=0.002, unit="1", status="identified")], ROBOT
         )
         is None
     )
     limited = replace(ROBOT, joint_limits=((0.0, 400.0),) * 3)
     q = np.array([[10.0, 20.0, 30.0], [10.0, 450.0, 30.0]])
-    w = workflow.check_joint_limits(q, ("1", "2"), limited)
+    w = checks.check_joint_limits(q, ("1", "2"), limited)
     assert w is not None and "poses 2" in w.message and "(mm, sign, order)" in w.message
-    assert workflow.check_metres(ROBOT) is None
+    assert checks.check_metres(ROBOT) is None
     metres = replace(ROBOT, geometry=replace(ROBOT.geometry, rod_spacing=0.05))
-    w = workflow.check_metres(metres)
+    w = checks.check_metres(metres)
     assert w is not None and "rod_spacing = 0.05" in w.message
 
 

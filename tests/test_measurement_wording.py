@@ -19,7 +19,7 @@ import pkmcal
 from cli_runner import run_cli
 from pkmcal import robots
 from pkmcal.data import Distances, Heights
-from pkmcal.identification import workflow as wf
+from pkmcal.identification import checks
 from pkmcal.io.measurements import write_distances, write_heights
 from pkmcal.simulation import random_errors
 
@@ -108,11 +108,11 @@ def test_distances_flagged_are_distances(printer_data: dict[str, object]) -> Non
 
 def test_pose_wording_is_unchanged_for_poses() -> None:
     """Poses alone keep their words (and the old defaults of the checks)."""
-    w = wf.check_sigma0(2.0, 300)
+    w = checks.check_sigma0(2.0, 300)
     assert (
         w is not None
         and "(--sigma-mm, --sigma-deg)" in w.message
         and "the poses with the largest" in w.message
     )
-    w = wf.check_sigma0(2.0, 300, "--sigma-mm", "poses")
+    w = checks.check_sigma0(2.0, 300, "--sigma-mm", "poses")
     assert w is not None and "(--sigma-mm)" in w.message

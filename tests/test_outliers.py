@@ -17,7 +17,7 @@ import scipy.stats
 from pkmcal import Validation, identify
 from pkmcal.data import Measurements
 from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
-from pkmcal.identification.workflow import DEFAULT_OUTLIER_THRESHOLD, MAX_OUTLIER_FRACTION
+from pkmcal.identification.outliers import DEFAULT_OUTLIER_THRESHOLD, MAX_OUTLIER_FRACTION
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.rotations import rotation_matrix, rotation_vector

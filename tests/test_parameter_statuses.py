@@ -20,6 +20,7 @@ import pkmcal
 from cli_runner import run_cli
 from pkmcal import robots
 from pkmcal.data import Heights, combine_measurements
+from pkmcal.identification import checks
 from pkmcal.identification import workflow as wf
 from pkmcal.identification.nonlinear import identify_nonlinear
 from pkmcal.identification.result import STATUSES, status_text
@@ -170,9 +171,9 @@ def test_a_held_parameter_is_at_its_nominal_value_and_not_judged_as_identified()
     from dataclasses import replace
 
     big[k] = replace(held[0], value=7.08)
-    assert wf.check_error_sizes(big, printer) is None
+    assert checks.check_error_sizes(big, printer) is None
     big[k] = replace(held[0], value=7.08, status="identified", std=0.1)
-    w = wf.check_error_sizes(big, printer)
+    w = checks.check_error_sizes(big, printer)
     assert w is not None and f"{held[0].name} = 7.08" in w.message
 
 

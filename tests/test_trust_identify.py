@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pkmcal import PkmcalError, Validation, identify
+from pkmcal.identification import checks, result, stages
 from pkmcal.identification import workflow as di
 from pkmcal.identification.calibration import (
     Calibration,
@@ -113,7 +114,7 @@ def test_clean_data_verdict_ok_statuses_and_pose_residuals_in_mm(robot: dict) ->
     info = cal.info
     assert info["warnings"] == [] and info["verdict"].startswith("ok:")
     for p in info["parameters"]:
-        assert p["status"] in di.STATUSES
+        assert p["status"] in result.STATUSES
         assert (p["status"] == "identified") == (p["std"] is not None)
         if p["status"] == "absorbed":
             assert p["absorbed_into"]
@@ -130,13 +131,13 @@ def test_clean_data_verdict_ok_statuses_and_pose_residuals_in_mm(robot: dict) ->
 
 # ------------------------------------------------------------------------------------------- checks
 def test_check_sigma0_is_a_chi_square_test() -> None:
-    assert di.check_sigma0(1.02, 300) is None
-    high = di.check_sigma0(1.5, 300)
+    assert checks.check_sigma0(1.02, 300) is None
+    high = checks.check_sigma0(1.5, 300)
     assert high is not None and high.code == "sigma0-high" and "p = " in high.message
     assert "300 degrees of freedom" in high.message
     # The same sigma0 on 4 degrees of freedom is chance (p ~ 0.2), not a finding.
-    assert di.check_sigma0(1.5, 4) is None
-    low = di.check_sigma0(0.5, 300)
+    assert checks.check_sigma0(1.5, 4) is None
+    low = checks.check_sigma0(0.5, 300)
     assert low is not None and low.code == "sigma0-low"
 
 
@@ -156,23 +157,25 @@ def scored(ratio: float, achieved_rms_mm: float, predicted_rms_mm: float = 0.02)
 
 
 def test_check_validation_ratio() -> None:
-    assert di.check_validation(scored(1.0, 0.02)) is None
-    assert di.check_validation(ValidationResult.not_run()) is None
-    w = di.check_validation(scored(2.0, 0.04))
+    assert checks.check_validation(scored(1.0, 0.02)) is None
+    assert checks.check_validation(ValidationResult.not_run()) is None
+    w = checks.check_validation(scored(2.0, 0.04))
     assert w is not None and w.code == "validation-ratio" and "2 times" in w.message
-    assert di.check_validation(scored(0.5, 0.02)) is not None
+    assert checks.check_validation(scored(0.5, 0.02)) is not None
 
 
 def test_expected_rank_is_the_structural_rank_of_the_measured_quantities(robot: dict) -> None:
     m = robot["meas"]
-    spec = di._Spec(G, "complete", "first-order", 0.01, np.radians(0.002), "base", None, {}, {}, None, None)
-    assert di.expected_rank(spec, m) == 42
-    assert di.expected_rank(spec, replace(m, rotvec=None)) == 38
-    assert di.expected_rank(replace(spec, model="simplified"), replace(m, rotvec=None)) == 24
+    spec = stages.Spec(
+        G, "complete", "first-order", 0.01, np.radians(0.002), "base", None, {}, {}, None, None
+    )
+    assert checks.expected_rank(spec, m) == 42
+    assert checks.expected_rank(spec, replace(m, rotvec=None)) == 38
+    assert checks.expected_rank(replace(spec, model="simplified"), replace(m, rotvec=None)) == 24
     # A fixed parameter leaves one fewer to identify.
-    assert di.expected_rank(replace(spec, fix={"l11": 0.0}), m) == 41
-    assert di.check_rank(42, 42, 51) is None
-    w = di.check_rank(30, 42, 51)
+    assert checks.expected_rank(replace(spec, fix={"l11": 0.0}), m) == 41
+    assert checks.check_rank(42, 42, 51) is None
+    w = checks.check_rank(30, 42, 51)
     assert w is not None and w.code == "rank-low" and "42" in w.message
 
 
@@ -187,29 +190,29 @@ def test_poses_bunched_in_one_corner_give_a_low_rank_warning(robot: dict) -> Non
 def test_check_repeated_poses_names_them() -> None:
     q = np.radians([[0.0, 1.0, 2.0], [3.0, 4.0, 5.0], [0.0, 1.0, 2.0], [6.0, 7.0, 8.0]])
     labels = ("1", "2", "3", "4")
-    w = di.check_repeated_poses(q, labels)
+    w = checks.check_repeated_poses(q, labels)
     assert w is not None and w.code == "repeated-poses" and "poses 1, 3" in w.message
-    assert di.check_repeated_poses(q[:2], labels[:2]) is None
+    assert checks.check_repeated_poses(q[:2], labels[:2]) is None
 
 
 def test_check_error_sizes() -> None:
     ok = [ParameterEstimate(name="l11", value=0.3, unit="mm", status="identified")]
-    assert di.check_error_sizes(ok, G) is None
+    assert checks.check_error_sizes(ok, G) is None
     big = [*ok, ParameterEstimate(name="a11_x", value=6.0, unit="mm", status="identified")]
-    w = di.check_error_sizes(big, G)
+    w = checks.check_error_sizes(big, G)
     assert w is not None and w.code == "errors-large" and "a11_x = 6 mm" in w.message
     ang = [*ok, ParameterEstimate(name="beta1_x", value=1.5, unit="deg", status="identified")]
-    assert di.check_error_sizes(ang, G) is not None
+    assert checks.check_error_sizes(ang, G) is not None
     # 2 % of the rod length bounds a small robot's errors.
     small = DeltaGeometry(base_radius=50, arm_length=100, rod_length=200, platform_radius=20, rod_spacing=30)
-    assert di.check_error_sizes(
+    assert checks.check_error_sizes(
         [ParameterEstimate(name="l11", value=4.5, unit="mm", status="identified")], small
     )
     # Only identified parameters are judged: the others were not estimated (issue 19: a held parameter was
     # warned about as "identified beyond 5 mm").
     for status in ("absorbed", "held", "fixed", "excluded"):
         assert (
-            di.check_error_sizes([ParameterEstimate(name="l11", value=9.0, unit="mm", status=status)], G)
+            checks.check_error_sizes([ParameterEstimate(name="l11", value=9.0, unit="mm", status=status)], G)
             is None
         )
 
@@ -228,18 +231,18 @@ def test_check_metres() -> None:
     metres = DeltaGeometry(
         base_radius=0.2, arm_length=0.5, rod_length=1.106, platform_radius=0.048, rod_spacing=0.1
     )
-    w = di.check_metres(metres)
+    w = checks.check_metres(metres)
     assert w is not None and w.code == "robot-in-metres" and "arm_length = 0.5" in w.message
-    assert di.check_metres(G) is None
+    assert checks.check_metres(G) is None
 
 
 def test_check_joint_limits_names_the_poses() -> None:
     g = replace(G, joint_limits=((-1.0, 0.5),) * 3)
     q = np.array([[0.0, 0.0, 0.0], [0.0, 0.6, 0.0], [-1.1, 0.0, 0.0]])
-    w = di.check_joint_limits(q, ("a", "b", "c"), g)
+    w = checks.check_joint_limits(q, ("a", "b", "c"), g)
     assert w is not None and w.code == "joints-outside-limits" and "poses b, c" in w.message
-    assert di.check_joint_limits(q[:1], ("a",), g) is None
-    assert di.check_joint_limits(q, ("a", "b", "c"), G) is None
+    assert checks.check_joint_limits(q[:1], ("a",), g) is None
+    assert checks.check_joint_limits(q, ("a", "b", "c"), G) is None
 
 
 def test_verdict() -> None:
