@@ -24,9 +24,6 @@ from pkmcal.rotations import rotation_matrix, rotation_vector
 #: Poses solved per block by :func:`simulate_measurements` (the progress callback is called after each).
 SIMULATION_BLOCK = 8192
 
-#: The rows of a pose ``X`` that are the plate's rotation vector.
-ROTATION_ROWS = (3, 4, 5)
-
 
 def random_errors(
     layout: ParameterLayout,
@@ -151,7 +148,7 @@ def simulate_measurements(
     tcp, R = _forward_blocks(rm, q, dk, progress)
     pos = tcp @ Rt.T + tt + rng.standard_normal(tcp.shape) * noise_mm
     rot = None
-    if not position_only and set(ROTATION_ROWS) <= set(rm.pose_rows):
+    if not position_only and rm.predicts_orientation:
         noise = rotation_matrix(rng.standard_normal(tcp.shape) * np.radians(noise_deg))
         rot = rotation_vector(noise @ Rt @ R)
     return Measurements(q=q.copy(), position=pos, rotvec=rot, source="simulation")

@@ -49,9 +49,6 @@ from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector, sk
 #: A model name of the robot's kind (``"complete"``, ``"simplified"``, ``"classical"``, ...).
 Model = str
 
-#: Rows of a pose ``X`` that are the plate's rotation vector.
-ROTATION_ROWS = (3, 4, 5)
-
 #: Poses per block when the Jacobian is assembled (bounds the intermediate per-pose sensitivities).
 CHUNK_POSES = 8192
 
@@ -151,7 +148,7 @@ class Problem:
         rotary Delta's ``"simplified"``).
     use_orientation : bool
         Whether measured orientations are used; only for a model that predicts the plate's rotation
-        (all of :data:`ROTATION_ROWS` in its ``pose_rows``).
+        (:attr:`~pkmcal.robots.base.RobotModel.predicts_orientation`).
     frame : RigidTransform or None
         Initial base-from-tracker transform for tracker-frame data; ``None`` for base-frame data.
     estimate_frame : bool
@@ -230,13 +227,13 @@ class Problem:
 
     @property
     def predicts_orientation(self) -> bool:
-        """Whether the model predicts the plate's rotation (all of :data:`ROTATION_ROWS`)."""
-        return set(ROTATION_ROWS) <= set(self.robot_model.pose_rows)
+        """Whether the model predicts the plate's rotation (the model's ``predicts_orientation``)."""
+        return self.robot_model.predicts_orientation
 
     @property
     def _turns(self) -> bool:
         """Whether the model's plate may turn (any rotation row predicted): points then move with it."""
-        return any(r in self.robot_model.pose_rows for r in ROTATION_ROWS)
+        return self.robot_model.plate_turns
 
     @property
     def model_layout(self) -> ParameterLayout:

@@ -27,7 +27,6 @@ from pkmcal.identification.linear import (
 from pkmcal.identification.nonlinear import identify_nonlinear
 from pkmcal.identification.problem import (
     BED_LAYOUT,
-    ROTATION_ROWS,
     Prior,
     Problem,
     RigidTransform,
@@ -128,7 +127,7 @@ class Fit:
 
 def build_problem(spec: Spec, m: Measurements) -> tuple[Problem, tuple[int, ...], FloatArray]:
     """The problem, the free columns and the starting vector (fixed values in place)."""
-    predicts = set(ROTATION_ROWS) <= set(spec.robot_model.pose_rows)
+    predicts = spec.robot_model.predicts_orientation
     use_orientation = predicts and m.rotvec is not None and not m.has_targets
     frame0: RigidTransform | None = None
     estimate = False

@@ -273,7 +273,7 @@ def build_setup(
         raise PkmcalError(f"free_set must be one of {', '.join(FREE_SETS)}, got {free_set!r}")
     truth = as_model(robot, "complete")
     full = measure == "full"
-    if full and not {3, 4, 5} <= set(truth.pose_rows):
+    if full and not truth.predicts_orientation:
         raise PkmcalError(
             f"the {kind.name} kind's complete model does not predict the plate's orientation: "
             "measure positions"
@@ -332,10 +332,9 @@ def build_setup(
             raise
     classical_fit = None
     if "classical" in chosen:
-        try:
-            name = kind.model_name("classical")
-        except PkmcalError as exc:
-            raise PkmcalError(f"strategy classical: {exc}") from exc
+        name = kind.classical_model
+        if name is None:
+            raise PkmcalError(f"strategy classical: the {kind.name} kind has no classical model")
         classical_fit = fastfit.structural_base(
             robot, q, name, False, fit_sigma, inst.angle_sigma_rad, surface_mm
         )

@@ -27,7 +27,6 @@ Each is off by default and named in the results when on.
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,14 +36,12 @@ from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
 from pkmcal.montecarlo.tomlinput import check_keys, number, read_toml, sub_table
-from pkmcal.params import FloatArray, ParameterLayout
+from pkmcal.params import FloatArray
 from pkmcal.robots.base import RobotModel
 from pkmcal.rotations import skew
 
 #: Standard gravity (m/s^2): a payload of ``m`` kg weighs ``m * GRAVITY`` N.
 GRAVITY = 9.80665
-#: A rod length error of the complete model: ``l`` and the rod's digits (``l11`` ... ``l32``).
-ROD_LENGTH = re.compile(r"l\d+")
 #: Linear expansion coefficient (1/K) when a temperature change is given without one: steel.
 DEFAULT_EXPANSION_PER_K = 11.5e-6
 #: The effects' names, in the order of the results.
@@ -156,9 +153,10 @@ def load_effects(path: str | Path | None) -> Effects:
     )
 
 
-def rod_length_indices(layout: ParameterLayout) -> tuple[int, ...]:
-    """Indices of the rod length errors (``l11`` ...) of a complete layout; empty for a kind without rods."""
-    return tuple(j for j, n in enumerate(layout.names) if ROD_LENGTH.fullmatch(n))
+def rod_length_indices(model: RobotModel) -> tuple[int, ...]:
+    """Indices in ``model``'s layout of its rod length errors
+    (:attr:`~pkmcal.robots.base.RobotModel.rod_length_errors`, the kind's); empty for a model without."""
+    return tuple(model.layout.index(n) for n in model.rod_length_errors)
 
 
 def payload_wrench(model: RobotModel, q: ArrayLike, tool: ArrayLike, mass_kg: float) -> FloatArray:
@@ -244,10 +242,10 @@ def ball_offsets(rng: np.random.Generator, n: int, radius_mm: float) -> FloatArr
 
 
 def _rods(model: RobotModel) -> tuple[int, ...]:
-    rods = rod_length_indices(model.layout)
+    rods = rod_length_indices(model)
     if not rods:
         raise PkmcalError(
-            f"the payload sag needs rod length errors (l11, ...) in the {model.model} model of the "
+            f"the payload sag needs rod length errors (rod_length_errors) in the {model.model} model of the "
             f"{model.kind} kind: it has none"
         )
     return rods

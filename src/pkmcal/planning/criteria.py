@@ -55,9 +55,6 @@ from pkmcal.rotations import skew
 #: What is measured at a pose: the full pose (TCP and plate orientation), the TCP position, named plate
 #: targets, or a height (the TCP touched a surface).
 MEASURES = ("full", "positions", "targets", "heights")
-#: Rows of the pose ``X`` that are the TCP position, and the plate's rotation vector.
-POSITION_ROWS = (0, 1, 2)
-ROTATION_ROWS = (3, 4, 5)
 #: Relative ridge added to ``M`` while the plan is below full rank (times the mean diagonal of one pose's
 #: scaled information, which the scaling makes 1 / r on average): small enough to leave the criterion of a
 #: full-rank plan unchanged to about 1e-9 of its value, large enough to keep ``M + ridge I`` invertible.
@@ -109,7 +106,7 @@ class Measured:
 
 def check_measurable(model: RobotModel, measured: Measured) -> None:
     """Raise unless ``model`` predicts what ``measured`` measures (a full pose needs the plate's rotation)."""
-    if measured.what == "full" and not set(ROTATION_ROWS) <= set(model.pose_rows):
+    if measured.what == "full" and not model.predicts_orientation:
         raise PkmcalError(
             f"the {model.model} model of the {model.kind} kind does not predict the plate's orientation: "
             "plan positions, targets or heights"
@@ -165,7 +162,7 @@ def tool_sensitivity(
     S = model.sensitivity(qa, dk, pose=sol)
     S_pos = S[:, :3, :]
     out = np.repeat(S_pos[:, None], T.shape[0], axis=1)
-    if any(r in model.pose_rows for r in ROTATION_ROWS):
+    if model.plate_turns:
         rel = T - model.robot.tool_vector  # (T, 3)
         v = np.einsum("nij,tj->nti", sol.R, rel)  # (N, T, 3)
         out = out - skew(v) @ S[:, None, 3:, :]

@@ -41,6 +41,8 @@ COMPENSATION_METHODS: tuple[CompensationMethod, ...] = ("approx", "exact")
 POSE_NAMES = ("x", "y", "z", "alpha_x", "alpha_y", "alpha_z")
 POSE_UNITS = ("mm", "mm", "mm", "rad", "rad", "rad")
 POSITION_ROWS = (0, 1, 2)
+#: The rows of ``X`` that are the plate's rotation vector.
+ROTATION_ROWS = (3, 4, 5)
 ALL_POSE_ROWS = (0, 1, 2, 3, 4, 5)
 
 Vec3 = tuple[float, float, float]
@@ -55,7 +57,9 @@ class Robot:
     kind : str
         Registered kind name (``"delta"``, ``"linear_delta"``, ...), see :func:`pkmcal.robots.get_kind`.
     geometry : object
-        The kind's geometry dataclass (frozen; nominal dimensions, mm).
+        The kind's geometry dataclass (frozen; nominal dimensions, mm). A geometry that keeps the tool
+        for its kernels defines ``with_tool(tool) -> geometry`` (itself when it holds that tool already):
+        it is then given :attr:`tool`.
     tool : tuple of 3 float
         Tool vector ``t`` from the plate origin to the TCP, plate frame (mm).
     targets : tuple of (str, (x, y, z))
@@ -84,10 +88,11 @@ class Robot:
         if t.shape != (3,) or not np.all(np.isfinite(t)):
             raise PkmcalError(f"the tool must be 3 finite numbers (mm, plate frame), got {self.tool!r}")
         object.__setattr__(self, "tool", (float(t[0]), float(t[1]), float(t[2])))
-        # One source of truth for the tool: a kind geometry that keeps a ``tcp`` of its own (for its
-        # kernels) holds this robot's tool.
-        if "tcp" in getattr(self.geometry, "__dataclass_fields__", {}) and self.geometry.tcp != self.tool:
-            object.__setattr__(self, "geometry", replace(self.geometry, tcp=self.tool))
+        # One source of truth for the tool: a kind geometry that keeps a tool of its own (for its kernels)
+        # defines ``with_tool(tool)`` and is given this robot's tool.
+        with_tool = getattr(self.geometry, "with_tool", None)
+        if callable(with_tool):
+            object.__setattr__(self, "geometry", with_tool(self.tool))
         names = [n for n, _ in self.targets]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
@@ -152,6 +157,10 @@ class RobotModel(abc.ABC):
     pose_rows: ClassVar[tuple[int, ...]] = ALL_POSE_ROWS
     #: Rows of ``X`` a target gives (eq. 31): 3 for the Deltas, 4 for an H4, 6 for a hexapod.
     operational_rows: ClassVar[tuple[int, ...]] = POSITION_ROWS
+    #: Names of the :attr:`layout`'s rod length errors, one per rod, in the order of the rods (the effects
+    #: that act on the rods, e.g. the payload's sag in a Monte-Carlo study, use them); empty for a model
+    #: without them.
+    rod_length_errors: ClassVar[tuple[str, ...]] = ()
 
     #: The kind's own geometry object for its kinematics (with the robot's tool), set by the kind.
     geometry: Any
@@ -180,6 +189,18 @@ class RobotModel(abc.ABC):
         """Number of joints."""
         return self.joints.size
 
+    @property
+    def predicts_orientation(self) -> bool:
+        """Whether the model predicts the plate's rotation: all of :data:`ROTATION_ROWS` in
+        :attr:`pose_rows` (a measured orientation can then be used)."""
+        return set(ROTATION_ROWS) <= set(self.pose_rows)
+
+    @property
+    def plate_turns(self) -> bool:
+        """Whether the model's plate may turn (any of :data:`ROTATION_ROWS` predicted): a point on the
+        plate then moves with the rotation."""
+        return any(r in self.pose_rows for r in ROTATION_ROWS)
+
     def with_robot(self, robot: Robot) -> RobotModel:
         """The same model bound to another robot of the same kind."""
         return type(self)(robot)
@@ -189,9 +210,10 @@ class RobotModel(abc.ABC):
         return self.with_robot(self._robot.with_tool(tool))
 
     @property
+    @abc.abstractmethod
     def characteristic_length(self) -> float:
-        """A length of the robot (mm) that bounds plausible errors (the rods): see the sanity checks."""
-        return float(getattr(self._robot.geometry, "rod_length", 1000.0))
+        """A length of the robot (mm) that bounds plausible errors and tools (the Deltas: the rods): see
+        the sanity checks and the tool checks of the command line."""
 
     # ------------------------------------------------------------------------------------- kinematics
     @abc.abstractmethod
@@ -353,6 +375,10 @@ class Kind:
         The model identification uses by default for data without a measured position (heights and
         distances only), when it is not the default model: the linear Delta's ``"classical"`` (its
         firmware's virtual rods; heights and distances do not see per-rod errors well enough to fit them).
+    classical_model : str, optional
+        The kind's classical model, the one the calibration the paper improves on identifies (the
+        Deltas' virtual rods): the Monte-Carlo study's ``classical`` strategy identifies it. ``None``
+        for a kind without one.
     config_tolerances : mapping of str to mapping of str to float
         Per model, how well a robot file's values are known for some parameters (display units): the
         identification holds such a parameter at the file's value where the data determine it worse than
@@ -372,7 +398,16 @@ class Kind:
     robot_of: Callable[[Any], Robot] | None = None
     firmware: Mapping[str, Any] = field(default_factory=dict)
     probe_model: str | None = None
+    classical_model: str | None = None
     config_tolerances: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.models:
+            raise PkmcalError(f"the {self.name} kind has no error model")
+        for what, name in (("probe_model", self.probe_model), ("classical_model", self.classical_model)):
+            if name is not None and name not in self.models:
+                have = ", ".join(self.models)
+                raise PkmcalError(f"the {self.name} kind's {what} {name!r} is not one of its models ({have})")
 
     def model_for(self, has_positions: bool) -> str:
         """The model identification uses when none is asked for: the default one (the first), or

@@ -39,6 +39,11 @@ class _LinearDelta(RobotModel):
         super().__init__(robot)
         self.geometry = linear_geometry(robot)
 
+    @property
+    def characteristic_length(self) -> float:
+        """The rod length (mm)."""
+        return float(self.geometry.rod_length)
+
     @classmethod
     def from_geometry(cls, geometry: LinearDeltaGeometry) -> _LinearDelta:
         """The model of a :class:`LinearDeltaGeometry` (its nozzle as the tool)."""
@@ -71,6 +76,8 @@ class LinearDeltaComplete(_LinearDelta):
 
     model = "complete"
     layout = complete.COMPLETE_LAYOUT
+    #: Rod ij's length error ``l_ij`` (chain i, rod j).
+    rod_length_errors = tuple(f"l{i}{j}" for i in (1, 2, 3) for j in (1, 2))
 
     def forward_pose(self, q: ArrayLike, dk: ArrayLike | None = None) -> Pose:
         """:func:`~pkmcal.robots.linear_delta.complete.forward_pose`."""
@@ -208,6 +215,7 @@ KIND = Kind(
     check_robot=check_robot,
     default_robot=default_robot,
     aliases={"simplified": "classical"},
+    classical_model="classical",
     joint_display="mm",
     probe_model="classical",
     config_tolerances={

@@ -52,7 +52,7 @@ moved down by as much (3); from positions only also the six effector ends turned
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -219,6 +219,11 @@ class LinearDeltaGeometry:
     def tool(self) -> FloatArray:
         """The nozzle ``t`` in the effector frame, shape (3,) (mm)."""
         return np.array(self.tcp, dtype=float)
+
+    def with_tool(self, tool: tuple[float, float, float]) -> LinearDeltaGeometry:
+        """The geometry carrying the robot's tool (the contract's hook, :class:`pkmcal.robots.base.Robot`):
+        itself when it already does."""
+        return self if self.tcp == tool else replace(self, tcp=tool)
 
     def to_dict(self) -> dict[str, Any]:
         """The robot file's ``[geometry]`` table (mm): lengths as floats, ``tcp`` as a list of 3."""

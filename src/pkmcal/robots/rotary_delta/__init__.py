@@ -62,6 +62,11 @@ class _RotaryDelta(RobotModel):
         super().__init__(robot)
         self.geometry = delta_geometry(robot)
 
+    @property
+    def characteristic_length(self) -> float:
+        """The rod length (mm)."""
+        return float(self.geometry.rod_length)
+
     @classmethod
     def from_geometry(cls, geometry: DeltaGeometry) -> _RotaryDelta:
         """The model of a :class:`DeltaGeometry` (its tool, targets and limits)."""
@@ -95,6 +100,8 @@ class RotaryDeltaComplete(_RotaryDelta):
 
     model = "complete"
     layout = complete.COMPLETE_LAYOUT
+    #: Rod ij's length error ``l_ij`` (chain i, rod j).
+    rod_length_errors = tuple(f"l{i}{j}" for i in (1, 2, 3) for j in (1, 2))
 
     def forward_pose(self, q: ArrayLike, dk: ArrayLike | None = None) -> Pose:
         """:func:`~pkmcal.robots.rotary_delta.complete.forward_complete`."""
@@ -226,6 +233,7 @@ KIND = Kind(
     check_robot=check_robot,
     default_robot=default_robot,
     aliases={"classical": "simplified"},
+    classical_model="simplified",
     joint_display="deg",
     robot_of=robot_of,
 )

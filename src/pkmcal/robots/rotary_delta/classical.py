@@ -45,7 +45,7 @@ Singularity thresholds (all relative, so independent of the robot's size):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -203,6 +203,11 @@ class DeltaGeometry:
     def tool(self) -> FloatArray:
         """Tool vector ``t``, shape (3,) (mm): the TCP is ``x = O_p + t``."""
         return np.array(self.tcp, dtype=float)
+
+    def with_tool(self, tool: tuple[float, float, float]) -> DeltaGeometry:
+        """The geometry carrying the robot's tool (the contract's hook, :class:`pkmcal.robots.base.Robot`):
+        itself when it already does."""
+        return self if self.tcp == tool else replace(self, tcp=tool)
 
 
 #: The fields of :class:`DeltaGeometry` that are lengths (mm), in robot-file order.

@@ -1,0 +1,90 @@
+"""No generic module assumes a kind's shape (issue 20): the patterns removed from the generic code stay out.
+
+The generic code (everything but the kinds' own modules and their studies) reads a kind's shape from the
+contract: ``RobotModel.predicts_orientation`` / ``plate_turns`` (the rows of the pose it predicts),
+``rod_length_errors`` (which errors are rod lengths), ``characteristic_length``, the geometry's
+``with_tool`` hook and ``Kind.classical_model``. These patterns were how it guessed before; a new one
+would be a kind's shape decided outside the kind.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from pkmcal.errors import PkmcalError
+from pkmcal.robots import get_kind, kinds
+from pkmcal.robots.base import ROTATION_ROWS, Kind
+
+SRC = Path(__file__).resolve().parents[2] / "src" / "pkmcal"
+#: The kinds' own modules and their studies: where a kind's shape is the kind's business.
+KIND_OWN = ("robots/rotary_delta", "robots/linear_delta", "robots/planar.py", "studies/")
+
+PATTERNS = {
+    "a copy of the rotation rows": re.compile(r"^ROTATION_ROWS\s*=|^POSITION_ROWS\s*=", re.M),
+    "the rotation rows counted out": re.compile(r"\{3, 4, 5\}|\(3, 4, 5\)"),
+    "rod lengths found by their names": re.compile(r"""re\.compile\(r["']l\\d"""),
+    "a geometry's fields read by name": re.compile(r"__dataclass_fields__"),
+    "the rods' length read off the geometry": re.compile(r"""getattr\([^)]*["']rod_length["']"""),
+    "a model called classical assumed": re.compile(r"""model_name\(["']classical["']\)"""),
+}
+
+
+def _generic_files() -> list[Path]:
+    out = []
+    for path in sorted(SRC.rglob("*.py")):
+        rel = path.relative_to(SRC).as_posix()
+        if not rel.startswith(KIND_OWN):
+            out.append(path)
+    return out
+
+
+@pytest.mark.parametrize("what", list(PATTERNS))
+def test_no_generic_module_guesses_a_kinds_shape(what: str) -> None:
+    pattern = PATTERNS[what]
+    found = []
+    for path in _generic_files():
+        text = path.read_text(encoding="utf-8")
+        if path.name == "base.py" and path.parent.name == "robots" and "rotation rows" in what:
+            continue  # the contract defines them, once
+        for m in pattern.finditer(text):
+            line = text.count("\n", 0, m.start()) + 1
+            found.append(f"{path.relative_to(SRC.parent)}:{line}: {m.group(0)}")
+    assert not found, f"{what}:\n" + "\n".join(found)
+
+
+def test_the_patterns_would_be_found() -> None:
+    """Each pattern matches the form it replaced (a pattern that matches nothing cannot fail)."""
+    old = {
+        "a copy of the rotation rows": "ROTATION_ROWS = (3, 4, 5)\n",
+        "the rotation rows counted out": "if {3, 4, 5} <= set(rows):",
+        "rod lengths found by their names": 'ROD_LENGTH = re.compile(r"l\\d+")',
+        "a geometry's fields read by name": 'if "tcp" in g.__dataclass_fields__:',
+        "the rods' length read off the geometry": 'getattr(g, "rod_length", 1000.0)',
+        "a model called classical assumed": 'kind.model_name("classical")',
+    }
+    for what, text in old.items():
+        assert PATTERNS[what].search(text), what
+    assert len(_generic_files()) > 40
+
+
+@pytest.mark.parametrize("name", kinds())
+def test_each_kind_says_its_shape(name: str) -> None:
+    kind = get_kind(name)
+    for model_name in kind.models:
+        model = kind.model(kind.default_robot(), model_name)
+        assert model.characteristic_length > 0
+        assert model.predicts_orientation == (set(ROTATION_ROWS) <= set(model.pose_rows))
+        for rod in model.rod_length_errors:
+            assert rod in model.layout.names
+    complete = kind.model(kind.default_robot())
+    assert complete.rod_length_errors, "the Deltas' complete models name their rod lengths"
+    assert kind.classical_model in kind.models
+
+
+def test_a_kind_names_models_it_has() -> None:
+    kind = get_kind("linear_delta")
+    with pytest.raises(PkmcalError, match="classical_model 'virtual' is not one of its models"):
+        Kind(**{**{f: getattr(kind, f) for f in kind.__dataclass_fields__}, "classical_model": "virtual"})
