@@ -88,3 +88,54 @@ def test_a_kind_names_models_it_has() -> None:
     kind = get_kind("linear_delta")
     with pytest.raises(PkmcalError, match="classical_model 'virtual' is not one of its models"):
         Kind(**{**{f: getattr(kind, f) for f in kind.__dataclass_fields__}, "classical_model": "virtual"})
+
+
+def test_the_registry_finds_what_generic_code_once_named() -> None:
+    """The built-in robot's kind, and the kind a firmware belongs to, come from the registry (issue 20:
+    no ``DEFAULT_KIND = "delta"`` or ``IMPORT_KIND = "linear_delta"`` in the command line)."""
+    from pkmcal.robots import default_kind, firmware_kind
+
+    assert default_kind().name == kinds()[0]
+    for fw in ("klipper", "reprap", "marlin"):
+        kind = firmware_kind(fw)
+        assert fw in kind.firmware
+    with pytest.raises(PkmcalError, match="no registered kind runs the firmware 'grbl'"):
+        firmware_kind("grbl")
+    cli = (SRC / "cli").rglob("*.py")
+    for path in cli:
+        text = path.read_text(encoding="utf-8")
+        assert 'DEFAULT_KIND = "' not in text and 'IMPORT_KIND = "' not in text, path
+
+
+def test_the_target_files_follow_the_operational_layout(tmp_path: Path) -> None:
+    """A kind's targets are its ``operational`` layout: the Deltas' ``x,y,z`` (mm) by default, and the files
+    read and write any layout, with angles in degrees in the file and radians inside."""
+    import numpy as np
+
+    from pkmcal.io.measurements import TARGET_LAYOUT, iter_targets, read_targets, write_targets
+    from pkmcal.params import ParameterLayout
+
+    for name in kinds():
+        kind = get_kind(name)
+        assert kind.model(kind.default_robot()).operational == TARGET_LAYOUT
+    turn = ParameterLayout(names=("x", "y", "z", "rz"), units=("mm", "mm", "mm", "rad"))
+    x = np.array([[1.0, 2.0, -300.0, np.radians(30.0)], [0.5, -1.0, -310.0, np.radians(-5.0)]])
+    path = tmp_path / "targets.csv"
+    write_targets(path, x, turn)
+    lines = path.read_text().splitlines()
+    assert lines[0] == "x,y,z,rz"
+    assert float(lines[1].split(",")[-1]) == pytest.approx(30.0, abs=1e-12)  # degrees in the file
+    assert np.allclose(read_targets(path, turn), x, rtol=0, atol=1e-12)
+    chunks = list(iter_targets(path, layout=turn))
+    assert len(chunks) == 1 and np.allclose(chunks[0][1], x, rtol=0, atol=1e-12)
+    with pytest.raises(PkmcalError, match="needs columns x,y,z,rz; missing: rz"):
+        list(iter_targets(_write(tmp_path / "xyz.csv", "x,y,z\n1,2,3\n"), layout=turn))
+    with pytest.raises(PkmcalError, match="column rz: '400' is not a plausible value"):
+        list(iter_targets(_write(tmp_path / "big.csv", "x,y,z,rz\n1,2,3,400\n"), layout=turn))
+    with pytest.raises(PkmcalError, match=r"targets must have shape \(N, 4\)"):
+        write_targets(tmp_path / "bad.csv", x[:, :3], turn)
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path

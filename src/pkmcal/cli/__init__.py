@@ -26,7 +26,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from pkmcal.errors import PkmcalError, shown
-from pkmcal.robots import Kind, Robot, RobotModel, get_kind, kinds
+from pkmcal.robots import Kind, Robot, RobotModel, default_kind, get_kind, kinds
 
 if TYPE_CHECKING:
     from pkmcal.identification.result import CalibrationRecord, Provenance
@@ -242,9 +242,6 @@ def _print_planar(summary: dict[str, Any], out: Path) -> None:
 
 ROBOT_OPT = typer.Option("--robot", help="Robot file (TOML), see docs/formats.md.")
 
-#: The robot ``simulate`` uses without ``--robot``: the rotary Delta of examples/irb360.toml.
-DEFAULT_KIND = "delta"
-
 
 def _model_choices(kind: Kind) -> str:
     """``<complete|simplified>``: the model names of ``kind``, then its aliases."""
@@ -379,7 +376,7 @@ def simulate(
         ("--noise-deg", noise_deg),
     ):
         _finite(option, value)
-    nominal = get_kind(DEFAULT_KIND).default_robot() if robot is None else load_robot(robot)
+    nominal = default_kind().default_robot() if robot is None else load_robot(robot)
     truth_model = _model(nominal, "complete")
     lay = truth_model.layout
     rng = np.random.default_rng(seed)
@@ -961,7 +958,10 @@ def compensate(
     identified = read_identified_model(read_calibration_json(calibration), source=str(calibration))
     cal = calibration_from_model(identified, source=str(calibration))
     cal.check_robot(nominal)
-    joints = _model(nominal, cal.model).joints
+    bound = _model(nominal, cal.model)
+    joints = bound.joints
+    operational = bound.operational
+    shown_scale = operational.display_scale()
     if not accept_frame_shift:
         cal.check_frame()  # once, before any target: the refusal names --accept-frame-shift
     verdict = identified.verdict or ""
@@ -983,15 +983,18 @@ def compensate(
     # every chunk has been compensated (atomic rename; stdout gets it all at the end), so an error leaves
     # no half-written file.
     with result_file(out) as fh:
-        fh.write(("x,y,z" if output == "cartesian" else ",".join(joint_columns(joints))) + "\n")
-        for first_row, x in iter_targets(targets):
+        columns = operational.names if output == "cartesian" else joint_columns(joints)
+        fh.write(",".join(columns) + "\n")
+        for first_row, x in iter_targets(targets, layout=operational):
             try:
                 rows = compute(x)
             except PkmcalError as exc:
                 detail = _failing_rows(compute, x, first_row) or exc
                 raise PkmcalError(f"{targets}: {detail}") from exc
             if output == "cartesian":
-                fh.write(("%r,%r,%r\n" * rows.shape[0]) % tuple(rows.ravel().tolist()))
+                shown_rows = rows if np.all(shown_scale == 1.0) else rows * shown_scale
+                line = ",".join(["%r"] * operational.size) + "\n"
+                fh.write((line * rows.shape[0]) % tuple(shown_rows.ravel().tolist()))
             else:
                 fh.write(format_joint_rows(rows, joints))
             total += x.shape[0]

@@ -18,10 +18,7 @@ from rich.table import Table
 
 from pkmcal.cli import _model, app, console, err_console, write_stdout
 from pkmcal.errors import PkmcalError
-from pkmcal.robots import get_kind
-
-#: The kind whose firmware ``pkmcal import`` reads (printers).
-IMPORT_KIND = "linear_delta"
+from pkmcal.robots import firmware_kind, get_kind
 
 import_app = typer.Typer(
     help="Read a printer firmware's configuration (and saved probe data) into a robot file and "
@@ -111,7 +108,7 @@ def _run_import(
         {"config": config, "--probe-points": probe_points},
         {"--robot-out": robot_out, "--heights-out": heights_out, "--distances-out": distances_out},
     )
-    fw = get_kind(IMPORT_KIND).firmware_named(firmware_name)
+    fw = firmware_kind(firmware_name).firmware_named(firmware_name)
     points = None
     if probe_points is not None:
         from pkmcal.io.probe_points import read_probe_points

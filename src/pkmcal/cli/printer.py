@@ -44,7 +44,7 @@ def reproduce_printer(
     with _progress_bar("printer study", True) as progress:
         data = study.simulate_printer(cfg)
         summary = study.run_printer_study(cfg, progress=progress, data=data)
-    joints = get_kind("linear_delta").model(data.robot).joints
+    joints = get_kind(data.robot.kind).model(data.robot).joints
     ensure_dir(out)
     with output_batch() as batch:
         text = robot_to_toml(data.robot)

@@ -256,7 +256,7 @@ class Calibration:
         if not accept_frame_shift:
             self.check_frame()
         x = np.asarray(targets, dtype=float)
-        n_op = len(model.operational_rows)
+        n_op = model.operational.size
         if x.ndim != 2 or x.shape[1] != n_op:
             raise PkmcalError(f"targets must have shape (N, {n_op}), got {x.shape}")
         return model.compensate(x, self.dk, method)

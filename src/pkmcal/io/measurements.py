@@ -12,7 +12,9 @@ non-numeric or implausible cell (a coordinate or a prismatic joint beyond :data:
 beyond :data:`MAX_ABS_DEG`) is an error naming the file, row and column. Files are comma-separated, UTF-8
 (a byte order mark is accepted), with any line ending; a file separated by semicolons or tabs is refused
 with a hint.
-Targets: ``x,y,z`` (mm, base frame). Joints out: ``q1,q2,q3`` (the joints' display unit).
+Targets: the columns of the kind's operational coordinates (:attr:`pkmcal.robots.base.RobotModel.operational`:
+``x,y,z``, mm, base frame, for the Deltas; an angle in degrees). Joints out: ``q1,q2,q3`` (the joints'
+display unit).
 
 Heights (:func:`read_heights`): ``q1..qn,z``, the TCP touched a surface of height ``z`` (mm) at those
 joints; distances (:func:`read_distances`): ``q1a..qna,q1b..qnb,distance``, the TCP at the joints ``a``
@@ -244,10 +246,33 @@ def _columns(
     return out
 
 
-def iter_targets(path: str | Path, chunk_rows: int = 100_000) -> Iterator[tuple[int, FloatArray]]:
-    """Targets ``x,y,z`` (mm) read in chunks: yields ``(file row of the chunk's first line, (n, 3))``.
+#: The columns of a target file without a layout (the Deltas' targets): ``x, y, z`` in mm.
+TARGET_LAYOUT = ParameterLayout(names=POSITION_COLUMNS, units=("mm", "mm", "mm"))
 
-    Memory stays bounded whatever the file's length. Chunks are parsed by NumPy's C reader; a chunk it
+
+def _target_layout(layout: ParameterLayout | None) -> ParameterLayout:
+    lay = TARGET_LAYOUT if layout is None else layout
+    bad = [u for u in lay.display_units if u not in ("deg", "mm")]
+    if bad:
+        raise PkmcalError(f"targets must be in mm or rad to be read or written, got units {', '.join(bad)}")
+    return lay
+
+
+def _to_internal(values: FloatArray, lay: ParameterLayout) -> FloatArray:
+    """Target values as the file holds them (mm, deg) in internal units (mm, rad); the same array when
+    every column is a length."""
+    scale = lay.display_scale()
+    return values if np.all(scale == 1.0) else values / scale
+
+
+def iter_targets(
+    path: str | Path, chunk_rows: int = 100_000, layout: ParameterLayout | None = None
+) -> Iterator[tuple[int, FloatArray]]:
+    """Targets read in chunks: yields ``(file row of the chunk's first line, (n, n_op))``, internal units.
+
+    The columns are ``layout``'s names (a model's :attr:`~pkmcal.robots.base.RobotModel.operational`;
+    angles in degrees in the file), ``x,y,z`` (mm) without one. Memory stays bounded whatever the file's
+    length. Chunks are parsed by NumPy's C reader; a chunk it
     refuses (text, an empty or quoted cell, NaN, a row wider than the header, a byte that is not UTF-8)
     is parsed again cell by cell so that the error names the row and column, as :func:`read_targets`
     does.
@@ -274,8 +299,10 @@ def iter_targets(path: str | Path, chunk_rows: int = 100_000) -> Iterator[tuple[
         except csv.Error as exc:
             raise PkmcalError(f"{p}, row {row_no}: not readable as CSV ({exc})") from None
         _check_header(p, header)
-        _columns(p, header, [], POSITION_COLUMNS)
-        idx = [header.index(n) for n in POSITION_COLUMNS]
+        lay = _target_layout(layout)
+        _columns(p, header, [], lay.names)
+        idx = [header.index(n) for n in lay.names]
+        bounds = np.array([_bound(n, u)[0] for n, u in zip(lay.names, lay.display_units, strict=True)])
         count = 0
         while True:
             lines = list(itertools.islice(fh, chunk_rows))
@@ -283,12 +310,12 @@ def iter_targets(path: str | Path, chunk_rows: int = 100_000) -> Iterator[tuple[
                 break
             first = row_no + 1
             row_no += len(lines)
-            values = _parse_chunk(lines, idx, len(header))
+            values = _parse_chunk(lines, idx, len(header), bounds)
             if values is None:
                 numbered = [(first + k, ln) for k, ln in enumerate(lines) if ln.strip()]
-                values = _scan_chunk(p, header, numbered)
+                values = _scan_chunk(p, header, numbered, lay)
             if values.shape[0]:
-                yield first, values
+                yield first, _to_internal(values, lay)
                 count += values.shape[0]
         if count == 0:
             raise PkmcalError(f"{p} has a header but no data rows")
@@ -308,8 +335,9 @@ def _check_bytes(p: Path, numbered: list[tuple[int, str]]) -> None:
             )
 
 
-def _parse_chunk(lines: list[str], idx: list[int], width: int) -> FloatArray | None:
-    """NumPy's fast reader on plain numeric CSV lines; ``None`` when anything is unusual."""
+def _parse_chunk(lines: list[str], idx: list[int], width: int, bounds: FloatArray) -> FloatArray | None:
+    """NumPy's fast reader on plain numeric CSV lines; ``None`` when anything is unusual (a value beyond
+    its column's plausibility ``bounds`` too)."""
     if _NOT_UTF8.search("".join(lines)) or any(ln.count(",") >= width for ln in lines):
         return None
     try:
@@ -318,15 +346,18 @@ def _parse_chunk(lines: list[str], idx: list[int], width: int) -> FloatArray | N
             out = np.loadtxt(lines, delimiter=",", usecols=idx, ndmin=2, dtype=float, comments=None)
     except (ValueError, UserWarning):
         return None
-    if out.shape[0] != sum(1 for ln in lines if ln.strip()) or not np.all(np.abs(out) <= MAX_ABS_MM):
+    if out.shape[0] != sum(1 for ln in lines if ln.strip()) or not np.all(np.abs(out) <= bounds):
         return None
     return out
 
 
-def _scan_chunk(p: Path, header: list[str], numbered: list[tuple[int, str]]) -> FloatArray:
-    """Cell-by-cell parse of a chunk, raising with the file row and column of the first bad cell."""
+def _scan_chunk(
+    p: Path, header: list[str], numbered: list[tuple[int, str]], lay: ParameterLayout
+) -> FloatArray:
+    """Cell-by-cell parse of a chunk (file units), raising with the file row and column of the first bad
+    cell."""
     _check_bytes(p, numbered)
-    out = np.empty((len(numbered), 3))
+    out = np.empty((len(numbered), lay.size))
     for k, (row_no, line) in enumerate(numbered):
         if line.count('"') % 2:
             _unmatched_quote(p, row_no)
@@ -335,7 +366,7 @@ def _scan_chunk(p: Path, header: list[str], numbered: list[tuple[int, str]]) -> 
         except csv.Error as exc:
             raise PkmcalError(f"{p}, row {row_no}: not readable as CSV ({exc})") from None
         _check_width(p, header, row, row_no)
-        out[k] = _columns(p, header, [row], POSITION_COLUMNS, first_row=row_no)[0]
+        out[k] = _columns(p, header, [row], lay.names, first_row=row_no, units=lay.display_units)[0]
     return out
 
 
@@ -482,13 +513,16 @@ def read_registration(path: str | Path) -> tuple[FloatArray, FloatArray]:
     return v[:, :3], v[:, 3:]
 
 
-def read_targets(path: str | Path) -> FloatArray:
-    """Read a target CSV file with columns ``x,y,z`` (mm, base frame); shape (N, 3)."""
+def read_targets(path: str | Path, layout: ParameterLayout | None = None) -> FloatArray:
+    """Read a target CSV file (base frame): the columns of ``layout`` (a model's
+    :attr:`~pkmcal.robots.base.RobotModel.operational`; angles in degrees in the file), ``x,y,z`` (mm)
+    without one; shape (N, n_op), internal units (mm, rad)."""
     p = Path(path)
     t = _read_table(p)
     if not t.data:
         raise PkmcalError(f"{p} has a header but no data rows")
-    return _columns(p, t.header, t.data, POSITION_COLUMNS, rows=t.rows)
+    lay = _target_layout(layout)
+    return _to_internal(_columns(p, t.header, t.data, lay.names, rows=t.rows, units=lay.display_units), lay)
 
 
 def _fmt(v: float) -> str:
@@ -598,13 +632,22 @@ def write_joints(path: str | Path, q: FloatArray, joints: ParameterLayout | None
     write_with(Path(path), writer)
 
 
-def write_targets(path: str | Path, x: FloatArray) -> None:
-    """Write TCP targets ``x`` (mm, shape (N, 3)) as CSV ``x,y,z``, atomically."""
+def write_targets(path: str | Path, x: FloatArray, layout: ParameterLayout | None = None) -> None:
+    """Write targets ``x`` (internal units, shape (N, n_op)) as CSV with ``layout``'s columns (angles in
+    degrees), ``x,y,z`` (mm) without one, atomically."""
+    lay = _target_layout(layout)
+    xa = np.asarray(x, dtype=float)
+    if xa.ndim != 2 or xa.shape[1] != lay.size:
+        raise PkmcalError(
+            f"targets must have shape (N, {lay.size}) for columns {','.join(lay.names)}, got {xa.shape}"
+        )
+    scale = lay.display_scale()
+    shown_values = xa if np.all(scale == 1.0) else xa * scale
 
     def writer(fh: IO[Any]) -> None:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow(POSITION_COLUMNS)
-        for row in x:
+        w.writerow(lay.names)
+        for row in shown_values:
             w.writerow([_fmt(v) for v in row])
 
     write_with(Path(path), writer)

@@ -36,6 +36,28 @@ def kinds() -> tuple[str, ...]:
     return tuple(_KINDS)
 
 
+def default_kind() -> Kind:
+    """The kind of the built-in robot (``simulate`` without ``--robot``): the first registered (the
+    rotary Delta of ``examples/irb360.toml``)."""
+    return next(iter(_KINDS.values()))
+
+
+def firmware_kind(name: str) -> Kind:
+    """The registered kind whose robots run the firmware ``name`` (``"klipper"``: the linear Delta).
+
+    Raises
+    ------
+    PkmcalError
+        When no kind, or more than one, has a firmware of that name.
+    """
+    have = [k for k in _KINDS.values() if name in k.firmware]
+    if len(have) != 1:
+        known = sorted({f for k in _KINDS.values() for f in k.firmware})
+        why = "no registered kind runs" if not have else "more than one kind runs"
+        raise PkmcalError(f"{why} the firmware {name!r} (firmware: {', '.join(known) or 'none'})")
+    return have[0]
+
+
 def get_kind(name: object, source: str = "robot") -> Kind:
     """The kind registered as ``name``, or an error naming ``source`` and the known kinds."""
     if not isinstance(name, str) or name not in _KINDS:
@@ -89,6 +111,8 @@ __all__ = [
     "RobotModel",
     "as_model",
     "as_robot",
+    "default_kind",
+    "firmware_kind",
     "get_kind",
     "kinds",
     "model_of",

@@ -43,6 +43,9 @@ POSE_UNITS = ("mm", "mm", "mm", "rad", "rad", "rad")
 POSITION_ROWS = (0, 1, 2)
 #: The rows of ``X`` that are the plate's rotation vector.
 ROTATION_ROWS = (3, 4, 5)
+#: What the files call each row of ``X`` (the measurement files' columns; a target file's, for the rows
+#: a target gives): ``x, y, z`` (mm) and ``rx, ry, rz`` (the rotation vector, degrees in files).
+POSE_COLUMNS = ("x", "y", "z", "rx", "ry", "rz")
 ALL_POSE_ROWS = (0, 1, 2, 3, 4, 5)
 
 Vec3 = tuple[float, float, float]
@@ -188,6 +191,20 @@ class RobotModel(abc.ABC):
     def n_joints(self) -> int:
         """Number of joints."""
         return self.joints.size
+
+    @property
+    def operational(self) -> ParameterLayout:
+        """Names and internal units of a target's coordinates, in order (``(N, n_op)`` targets): the
+        target files' columns (angles in degrees there).
+
+        By default the :attr:`operational_rows`, named as the files name the rows of ``X``
+        (:data:`POSE_COLUMNS`): ``x, y, z`` in mm for the Deltas. A kind whose targets are not rows of
+        ``X`` (an H4's turn of the tool) overrides it with :meth:`forward_operational`.
+        """
+        rows = self.operational_rows
+        return ParameterLayout(
+            names=tuple(POSE_COLUMNS[r] for r in rows), units=tuple(POSE_UNITS[r] for r in rows)
+        )
 
     @property
     def predicts_orientation(self) -> bool:
