@@ -100,13 +100,14 @@ def plan_cmd(
     ] = None,
     max_poses: Annotated[int, typer.Option(help="Most poses --target-mm may plan.")] = 300,
     measure: Annotated[
-        Literal["full", "positions", "targets", "heights"],
+        Literal["full", "positions", "targets", "heights"] | None,
         typer.Option(
             help="What will be measured at each pose: full (TCP and plate orientation), positions (TCP), "
             "targets (plate targets of the robot file, see --plate-targets) or heights (the TCP touches "
-            "the surface z = --surface-mm)."
+            "the surface z = --surface-mm). Default: full, or positions for a model that does not "
+            "predict the plate's orientation."
         ),
-    ] = "full",
+    ] = None,
     plate_targets: Annotated[
         list[str] | None,
         typer.Option(
@@ -233,6 +234,8 @@ def plan_cmd(
         raise PkmcalError("--tracker goes with what a tracker measures: not with --measure heights")
     nominal = load_robot(robot)
     bound = _model(nominal, model)
+    if measure is None:
+        measure = "full" if bound.predicts_orientation else "positions"
     names = tuple(_names(plate_targets))
     if measure == "targets":
         names = names or tuple(n for n, _ in nominal.targets)

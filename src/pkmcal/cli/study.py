@@ -192,9 +192,12 @@ def montecarlo_cmd(
         int, typer.Option("--plan-candidates", help="Candidate poses the planner chooses from.")
     ] = 2000,
     measure: Annotated[
-        Literal["full", "positions"],
-        typer.Option(help="What is measured at each pose: full (TCP and plate orientation) or positions."),
-    ] = "full",
+        Literal["full", "positions"] | None,
+        typer.Option(
+            help="What is measured at each pose: full (TCP and plate orientation) or positions. Default: "
+            "full, or positions for a kind whose complete model does not predict the plate's orientation."
+        ),
+    ] = None,
     strategy: Annotated[
         list[str] | None,
         typer.Option(
@@ -318,6 +321,8 @@ def montecarlo_cmd(
         source = "options" if effects is None else f"{effects} and options"
         eff = dataclasses.replace(eff, **overrides, source=source)
     model = as_model(nominal, "complete")
+    if measure is None:
+        measure = "full" if model.predicts_orientation else "positions"
     tools = _tools(tool, model)
     if plan is not None:
         plan_q = read_joints(plan, model.joints)
