@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import pkmcal.gcode as gcode
+import pkmcal.gcode.common as gcode_common
 from pkmcal.errors import PkmcalError
 from pkmcal.gcode import DIALECTS, GcodeFilter
 
@@ -358,7 +359,7 @@ def test_chunks_do_not_change_the_output(monkeypatch: pytest.MonkeyPatch) -> Non
             body.append("G91\nG1 X1 Z0.1 E0.01\nG90\n")
     prog = "M83\nG1 X0 Y0 Z0.3\n" + "".join(body)
     whole, _ = run(prog)
-    monkeypatch.setattr(gcode, "CHUNK_LINES", 7)
+    monkeypatch.setattr(gcode_common, "CHUNK_LINES", 7)
     chunked, _ = run(prog)
     assert chunked == whole
 
@@ -460,13 +461,13 @@ def random_program(seed: int, firmware: str) -> str:
 @pytest.mark.parametrize("firmware", ["klipper", "marlin", "reprap"])
 @pytest.mark.parametrize(
     ("chunk", "min_block", "seeds"),
-    [(gcode.CHUNK_LINES, gcode.MIN_BLOCK, (0, 1, 2)), (97, 1, (3,)), (13, 3, (4,))],
+    [(gcode_common.CHUNK_LINES, gcode_common.MIN_BLOCK, (0, 1, 2)), (97, 1, (3,)), (13, 3, (4,))],
 )
 def test_the_array_path_writes_what_the_per_line_path_writes(
     firmware: str, chunk: int, min_block: int, seeds: tuple[int, ...], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(gcode, "CHUNK_LINES", chunk)
-    monkeypatch.setattr(gcode, "MIN_BLOCK", min_block)
+    monkeypatch.setattr(gcode_common, "CHUNK_LINES", chunk)
+    monkeypatch.setattr(gcode_common, "MIN_BLOCK", min_block)
     for seed in seeds:
         text = random_program(seed, firmware)
         want, ref, got, fast = run_both(text, firmware, block=4093 if seed % 2 else 1 << 20)
@@ -524,11 +525,11 @@ def test_numbers_are_written_as_the_per_line_writer_writes_them() -> None:
         v = values[ok]
         text, offset, length = gcode_scan.format_fixed(v, d)
         got = [bytes(text[i, offset[i] : offset[i] + length[i]]).decode() for i in range(v.size)]
-        assert got == [gcode._text(float(x), d) for x in v]
+        assert got == [gcode_common._text(float(x), d) for x in v]
 
 
 def test_a_lone_cr_and_a_nul_byte_take_the_per_line_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(gcode, "CHUNK_LINES", 10)
+    monkeypatch.setattr(gcode_common, "CHUNK_LINES", 10)
     body = "".join(f"G1 X{k % 50}.5 Y{k % 7} E0.1\n" for k in range(60))
     prog = "M83\nG1 X0 Y0 Z0.3\n" + body + "G1 X3 Y3\rG1 X4 Y4\r\n" + body
     run(prog)  # old Mac line endings (CR) in the middle: lines split as a text reader does

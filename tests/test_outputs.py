@@ -345,10 +345,10 @@ def test_filter_gcode_announces_a_large_output_with_its_expected_size(
 ) -> None:
     """Arcs expand into many segments: after the first chunk, the output's expected size (from the
     expansion so far) is said on stderr; it is the real size to within 20 %."""
-    from pkmcal import gcode
     from pkmcal.cli import gcode as cli_gcode
+    from pkmcal.gcode import common as gcode_common
 
-    monkeypatch.setattr(gcode, "CHUNK_LINES", 20)
+    monkeypatch.setattr(gcode_common, "CHUNK_LINES", 20)
     monkeypatch.setattr(cli_gcode, "LARGE_OUTPUT_BYTES", 10_000)
     program, out = tmp_path / "arcs.gcode", tmp_path / "o.gcode"
     arc_program(program, 40)
@@ -375,10 +375,10 @@ def test_filter_gcode_refuses_an_output_larger_than_the_free_space(
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from pkmcal import gcode
     from pkmcal.cli import gcode as cli_gcode
+    from pkmcal.gcode import common as gcode_common
 
-    monkeypatch.setattr(gcode, "CHUNK_LINES", 20)
+    monkeypatch.setattr(gcode_common, "CHUNK_LINES", 20)
     chunks = []
     real_usage = cli_gcode.shutil.disk_usage
 

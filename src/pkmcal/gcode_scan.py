@@ -8,7 +8,7 @@ Pure array functions on the bytes of a chunk of lines (one byte per character, a
   lines they are, their word values (exactly ``float(text)``: integer digits over a power of ten, both
   exact in binary, one correctly rounded division) and where each word's text is;
 * :func:`format_fixed`: numbers written with ``d`` decimals, trailing zeros dropped, exactly as
-  ``pkmcal.gcode._text`` writes them (correct decimal rounding of the binary value; the rare values
+  ``pkmcal.gcode.common._text`` writes them (correct decimal rounding of the binary value; the rare values
   within a few ulps of a rounding tie are written by Python's own formatting);
 * :func:`gather`: output text assembled from byte ranges of several sources in one indexing operation.
 
