@@ -29,6 +29,7 @@ PATTERNS = {
     "a geometry's fields read by name": re.compile(r"__dataclass_fields__"),
     "the rods' length read off the geometry": re.compile(r"""getattr\([^)]*["']rod_length["']"""),
     "a model called classical assumed": re.compile(r"""model_name\(["']classical["']\)"""),
+    "a kind as a parameter's default": re.compile(r"""kind: str = ["']"""),
 }
 
 
@@ -64,6 +65,7 @@ def test_the_patterns_would_be_found() -> None:
         "a geometry's fields read by name": 'if "tcp" in g.__dataclass_fields__:',
         "the rods' length read off the geometry": 'getattr(g, "rod_length", 1000.0)',
         "a model called classical assumed": 'kind.model_name("classical")',
+        "a kind as a parameter's default": 'def layout_of(model: str, kind: str = "delta"):',
     }
     for what, text in old.items():
         assert PATTERNS[what].search(text), what

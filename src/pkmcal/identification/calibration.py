@@ -40,8 +40,6 @@ from pkmcal.simulation import workspace_joints as workspace_joints
 
 #: A model name of the robot's kind (``"complete"``, ``"simplified"``, ``"classical"``, ...).
 Model = str
-#: The rotary Delta's model names, for old callers; a kind's own are ``pkmcal.robots.get_kind(k).models``.
-MODELS: tuple[str, ...] = ("complete", "simplified")
 
 #: Default measurement noise assumed by identification when none is given.
 DEFAULT_SIGMA_MM = 0.01
@@ -56,7 +54,6 @@ __all__ = [
     "DEFAULT_SIGMA_MM",
     "MAX_CALIBRATION_VALUE",
     "METHODS",
-    "MODELS",
     "WORKSPACE_REPORT_POSES",
     "Calibration",
     "CompensationMethod",
@@ -67,20 +64,10 @@ __all__ = [
     "calibration_from_model",
     "calibration_from_record",
     "calibration_workspace_error",
-    "layout_of",
     "random_errors",
     "simulate_measurements",
     "workspace_joints",
 ]
-
-
-def layout_of(model: str, kind: str = "delta") -> ParameterLayout:
-    """Parameter layout of the error model ``model`` of ``kind`` (the rotary Delta by default, for old
-    callers: its 51 complete errors or its 33 classical ones)."""
-    k = get_kind(kind)
-    if model not in k.models:
-        raise PkmcalError(f"model must be one of {', '.join(k.models)}, got {model!r}")
-    return k.models[model].layout
 
 
 def _geometry_table(robot: Robot) -> dict[str, Any]:
