@@ -133,7 +133,12 @@ def test_tool_and_plate_points(kind: str, name: str) -> None:
         np.testing.assert_allclose(pts, plate.tcp + pose.R @ np.array(p), rtol=0, atol=EXACT_MM)
         np.testing.assert_array_equal(model.robot.target(tname), p)
     np.testing.assert_allclose(model.plate_points(pose, np.tile(TOOL, (5, 1))), pose.tcp, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(model.forward_operational(q, dk), pose.tcp, rtol=0, atol=0)
+    # The operational coordinates are the rows of X they name: the TCP's, and the plate's rotation vector.
+    op = model.forward_operational(q, dk)
+    assert op.shape == (5, model.operational.size)
+    for col, row in enumerate(model.operational_rows):
+        expected = pose.tcp[:, row] if row < 3 else rotation_vector(pose.R)[:, row - 3]
+        np.testing.assert_allclose(op[:, col], expected, rtol=0, atol=0)
 
 
 # -------------------------------------------------------------------------------------- sensitivity

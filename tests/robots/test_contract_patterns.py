@@ -83,7 +83,7 @@ def test_each_kind_says_its_shape(name: str) -> None:
             assert rod in model.layout.names
     complete = kind.model(kind.default_robot())
     assert complete.rod_length_errors, "the Deltas' complete models name their rod lengths"
-    assert kind.classical_model in kind.models
+    assert kind.classical_model is None or kind.classical_model in kind.models
 
 
 def test_a_kind_names_models_it_has() -> None:
@@ -117,9 +117,12 @@ def test_the_target_files_follow_the_operational_layout(tmp_path: Path) -> None:
     from pkmcal.io.measurements import TARGET_LAYOUT, iter_targets, read_targets, write_targets
     from pkmcal.params import ParameterLayout
 
-    for name in kinds():
+    for name in ("delta", "linear_delta"):
         kind = get_kind(name)
         assert kind.model(kind.default_robot()).operational == TARGET_LAYOUT
+    hexa = get_kind("hexa").model(get_kind("hexa").default_robot())
+    assert hexa.operational.names == ("x", "y", "z", "rx", "ry", "rz")
+    assert hexa.operational.display_units == ("mm", "mm", "mm", "deg", "deg", "deg")
     turn = ParameterLayout(names=("x", "y", "z", "rz"), units=("mm", "mm", "mm", "rad"))
     x = np.array([[1.0, 2.0, -300.0, np.radians(30.0)], [0.5, -1.0, -310.0, np.radians(-5.0)]])
     path = tmp_path / "targets.csv"

@@ -203,7 +203,7 @@ def montecarlo_cmd(
         typer.Option(
             "--strategy",
             help="Strategy to compare (repeat or comma-separate): none, classical, first-order, nonlinear. "
-            "Default: all.",
+            "Default: all (classical only for a kind that has a classical model).",
         ),
     ] = None,
     tool: Annotated[
@@ -257,7 +257,7 @@ def montecarlo_cmd(
     from pkmcal.montecarlo.engine import check_scheduler, run_study
     from pkmcal.montecarlo.instrument import load_instrument
     from pkmcal.montecarlo.tolerances import load_tolerances
-    from pkmcal.robots import as_model
+    from pkmcal.robots import as_model, get_kind
 
     check_paths(
         {
@@ -302,6 +302,12 @@ def montecarlo_cmd(
     _refuse_non_empty(out, resume)
 
     nominal = load_robot(robot)
+    if not strategy and get_kind(nominal.kind).classical_model is None:
+        strategies = tuple(s for s in strategies if s != "classical")
+        err_console.print(
+            f"note: the {nominal.kind} kind has no classical model: the classical strategy is left out",
+            highlight=False,
+        )
     tol = load_tolerances(tolerances)
     ins = load_instrument(instrument)
     eff = load_effects(effects)

@@ -104,6 +104,10 @@ from pkmcal.robots.linear_delta.firmware import FIRMWARE  # noqa: E402
 
 register(linear_delta.KIND, firmware=FIRMWARE)
 
+from pkmcal.robots import hexa  # noqa: E402
+
+register(hexa.KIND)
+
 __all__ = [
     "Kind",
     "Pose",

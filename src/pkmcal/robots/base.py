@@ -327,10 +327,21 @@ class RobotModel(abc.ABC):
             # A batch of one names no number (the caller names the file row).
             which = f"target {k + 1} " if x.shape[0] > 1 else "target "
             raise PkmcalError(
-                f"{what}: {which}({', '.join(f'{c:.6g}' for c in x[k])} mm) needs "
+                f"{what}: {which}({self._target_text(x[k])}) needs "
                 f"{self.joints.names[j]} = {q[k, j] * scale:.6g} {unit}, outside the robot's joint limits "
                 f"[{lim[j, 0] * scale:.6g}, {lim[j, 1] * scale:.6g}] {unit}"
             )
+
+    def _target_text(self, x: FloatArray) -> str:
+        """One target in words: ``"1, 2, 3 mm"`` for positions, each coordinate named with its unit when
+        the target holds an angle (degrees)."""
+        op = self.operational
+        if x.shape != (op.size,) or all(u == "mm" for u in op.units):
+            return f"{', '.join(f'{c:.6g}' for c in x)} mm"
+        shown = x * op.display_scale()
+        return ", ".join(
+            f"{n} {v:.6g} {u}" for n, v, u in zip(op.names, shown, op.display_units, strict=True)
+        )
 
     def compensate(self, x: ArrayLike, dk: ArrayLike, method: CompensationMethod = "exact") -> FloatArray:
         """Joints that put the TCP of the robot with errors ``dk`` on targets ``x`` (eqs. 29-33).
