@@ -343,7 +343,9 @@ def test_rod_closure(kind: str, name: str, variant: str) -> None:
     assert np.abs(closure(model, q, pose, np.zeros_like(dk))).max() > 1e-3
     # At the joints the exact inverse gives for other targets.
     x = model.forward_operational(model.workspace_joints(8, rng), dk)
-    x = x + rng.uniform(-1.0, 1.0, x.shape)
+    # Other targets nearby: 1 mm in a position, 1 mrad in an angle (a 6-dof kind's rotation vector).
+    step = np.where(np.array(model.operational.units) == "rad", 1e-3, 1.0)
+    x = x + rng.uniform(-1.0, 1.0, x.shape) * step
     q2 = model.inverse_joints(x, dk)
     pose2 = model.forward_pose(q2, dk)
     np.testing.assert_allclose(model.forward_operational(q2, dk), x, rtol=0, atol=EXACT_MM)

@@ -43,6 +43,7 @@ from pkmcal.robots.hexa.kinematics import (
     elbows,
     forward,
     inverse,
+    inverse_reach,
     joint_jacobian,
     pose_sensitivity,
     tcp_rows,
@@ -199,33 +200,40 @@ class HexaComplete(RobotModel):
         self, n: int, rng: np.random.Generator, *, progress: Callable[[float], None] | None = None
     ) -> FloatArray:
         """``n`` joints of well-conditioned plate poses around home (:data:`WORKSPACE_MM`,
-        :data:`WORKSPACE_DEG`, :data:`WORKSPACE_COND`), within the robot's limits."""
+        :data:`WORKSPACE_DEG`, :data:`WORKSPACE_COND`), within the robot's limits, every plate point below
+        its elbow; drawn as plate poses and inverted (batched), then solved forward from home as a check."""
         out: list[FloatArray] = []
         lim = None if self.robot.joint_limits is None else np.asarray(self.robot.joint_limits)
+        ch = self._nominal
         for _ in range(200):
             if sum(len(b) for b in out) >= n:
                 break
-            m = max(2 * n, 16)
+            m = max(2 * n, 64)
             dp = rng.uniform(-1.0, 1.0, (m, 3)) * np.array(WORKSPACE_MM)
             axis = rng.standard_normal((m, 3))
             axis /= np.linalg.norm(axis, axis=1)[:, None]
             ang = np.radians(WORKSPACE_DEG) * rng.uniform(0.0, 1.0, m)
             R = rotation_matrix(axis * ang[:, None]) @ self._home_R
             p = self._home_p + dp
-            keep = np.zeros(m, dtype=bool)
-            q = np.zeros((m, N_CHAINS))
-            for k in range(m):
-                try:
-                    q[k] = inverse(self._nominal, p[k : k + 1], R[k : k + 1])[0]
-                    sol = self._solve(q[k : k + 1], None)[2]
-                except PkmcalError:
-                    continue
-                J = _closure_rows(self._nominal, sol.R, sol.extra[1], self._radius)
-                J = J / np.linalg.norm(J, axis=-1, keepdims=True)
-                keep[k] = bool(np.linalg.cond(J[0]) <= WORKSPACE_COND)
+            q, reach = inverse_reach(ch, p, R)
+            keep = reach.all(axis=1)
             if lim is not None:
                 keep &= np.all((q >= lim[:, 0]) & (q <= lim[:, 1]), axis=1)
-            out.append(q[keep])
+            if not np.any(keep):
+                continue
+            q, p, R = q[keep], p[keep], R[keep]
+            E = elbows(ch, q)
+            d = p[:, None, :] + np.einsum("nij,kj->nki", R, ch.c) - E
+            J = _closure_rows(ch, R, d, self._radius)
+            J = J / np.linalg.norm(J, axis=-1, keepdims=True)
+            good = (np.linalg.cond(J) <= WORKSPACE_COND) & np.all(d[..., 2] < 0.0, axis=1)
+            q = q[good]
+            if q.shape[0]:
+                try:
+                    self._solve(q, None)  # the forward model from home finds these poses
+                except PkmcalError:
+                    q = np.array([row for row in q if self._solves(row)]).reshape(-1, N_CHAINS)
+            out.append(q)
         got = sum(len(b) for b in out)
         if got < n:
             raise PkmcalError(f"the HEXA's workspace gave {got} well-conditioned poses, fewer than {n}")
@@ -233,6 +241,13 @@ class HexaComplete(RobotModel):
         if progress is not None:
             progress(1.0)
         return result
+
+    def _solves(self, q: FloatArray) -> bool:
+        try:
+            self._solve(q[None], None)
+        except PkmcalError:
+            return False
+        return True
 
 
 def read_geometry(table: Mapping[str, Any], source: str) -> HexaGeometry:

@@ -35,7 +35,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout, pose_error
@@ -250,6 +250,17 @@ def check_conditioning(J: FloatArray, what: str) -> None:
 def inverse(ch: Chains, p: FloatArray, R: FloatArray) -> FloatArray:
     """Joints (N, 6) (rad) that put the plate at ``(p, R)``: per chain the elbow out (of the two roots,
     the elbow farther, horizontally, from its plate point). Raises for a pose out of a chain's reach."""
+    q, reach = inverse_reach(ch, p, R)
+    bad = ~reach
+    if np.any(bad):
+        k, i = (int(x) for x in np.argwhere(bad)[0])
+        raise pose_error(f"the plate pose {{pose}} is out of reach of chain {i + 1}", k, p.shape[0])
+    return q
+
+
+def inverse_reach(ch: Chains, p: FloatArray, R: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """:func:`inverse` without raising: the joints (N, 6) and which chains reach (N, 6) (the joints of a
+    chain out of reach are NaN)."""
     n = p.shape[0]
     P = p[:, None, :] + np.einsum("nij,kj->nki", R, ch.c)
     D = P - ch.B - ch.e[:, None] * ch.u
@@ -258,13 +269,9 @@ def inverse(ch: Chains, p: FloatArray, R: FloatArray) -> FloatArray:
     C = (np.einsum("nki,nki->nk", D, D) + ch.a**2 - ch.rod**2) / (2.0 * ch.a)
     r = np.hypot(A, Bv)
     ratio = C / np.where(r > 0, r, np.inf)
-    bad = ~(np.abs(ratio) < 1.0 - 1e-12)
-    if np.any(bad):
-        k, i = (int(x) for x in np.argwhere(bad)[0])
-        why = "out of reach of" if abs(ratio[k, i]) > 1.0 else "at the edge of the reach of"
-        raise pose_error(f"the plate pose {{pose}} is {why} chain {i + 1}", k, n)
+    reach = np.abs(ratio) < 1.0 - 1e-12
     base = np.arctan2(Bv, A)
-    delta = np.arccos(ratio)
+    delta = np.arccos(np.where(reach, ratio, 0.0))
     best = np.empty((n, N_CHAINS))
     far = np.full((n, N_CHAINS), -np.inf)
     for sign in (1.0, -1.0):
@@ -278,8 +285,8 @@ def inverse(ch: Chains, p: FloatArray, R: FloatArray) -> FloatArray:
         take = h > far
         best[take] = th[take]
         far[take] = h[take]
-    q: FloatArray = np.angle(np.exp(1j * (best - ch.q0)))
-    return q
+    q: FloatArray = np.where(reach, np.angle(np.exp(1j * (best - ch.q0))), np.nan)
+    return q, reach
 
 
 def error_jacobian(ch: Chains, q: FloatArray, R: FloatArray, d: FloatArray) -> FloatArray:
