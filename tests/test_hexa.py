@@ -147,3 +147,42 @@ def test_compensation_reaches_the_noise_floor() -> None:
     achieved = float(np.sqrt(np.mean(np.sum((reached[:, :3] - x[:, :3]) ** 2, axis=1))))
     floor = float(np.sqrt(np.mean(calibration_workspace_error(cal, n_targets=200).after_sd_mm ** 2)))
     assert 0.5 * floor < achieved < 2.0 * floor, (achieved, floor)
+
+
+def test_the_321_closed_form_is_the_implicit_model() -> None:
+    """The simplified model's three trilaterations give the complete model's Newton poses to 1e-9 mm, at
+    the nominal robot and with errors mapped to the complete ones; its sensitivity is the complete one's
+    through that map."""
+    from pkmcal.robots.hexa import HexaSimplified
+    from pkmcal.robots.hexa.kinematics import SIMPLIFIED_LAYOUT
+
+    robot = default_robot()
+    complete, simplified = HexaComplete(robot), HexaSimplified(robot)
+    assert simplified.layout is SIMPLIFIED_LAYOUT and SIMPLIFIED_LAYOUT.size == 63
+    assert simplified._groups == ((1, 2, 5), (0, 3), (4,))  # chains 2, 3, 6; 1, 4; 5
+    q = complete.workspace_joints(40, np.random.default_rng(0))
+    a, b = complete.forward_pose(q), simplified.forward_pose(q)
+    assert np.abs(a.tcp - b.tcp).max() < 1e-9 and np.abs(a.R - b.R).max() < 1e-12
+    rng = np.random.default_rng(1)
+    dks = rng.standard_normal(63) * np.where(np.array(SIMPLIFIED_LAYOUT.units) == "mm", 0.2, 3e-4)
+    dkc = simplified._to_complete @ dks
+    assert np.abs(complete.forward_pose(q, dkc).tcp - simplified.forward_pose(q, dks).tcp).max() < 1e-9
+    np.testing.assert_allclose(
+        simplified.sensitivity(q, dks), complete.sensitivity(q, dkc) @ simplified._to_complete, atol=1e-9
+    )
+
+
+def test_the_321_model_is_for_a_321_platform() -> None:
+    from dataclasses import replace
+
+    from pkmcal.robots.hexa import HexaSimplified
+
+    robot = default_robot()
+    g = robot.geometry
+    spread = replace(
+        robot,
+        geometry=replace(g, plate_points=tuple((p[0] + k, p[1], p[2]) for k, p in enumerate(g.plate_points))),
+    )
+    HexaComplete(spread)  # the complete model takes any plate points
+    with pytest.raises(PkmcalError, match=r"the simplified \(321\) model is for a 3-2-1 platform"):
+        HexaSimplified(spread)

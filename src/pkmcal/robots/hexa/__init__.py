@@ -19,8 +19,9 @@ Robot file (``kind = "hexa"``)::
 
 The forward model starts Newton from the plate's home pose (identity orientation, centred under the base
 points, at the height the rods reach from level arms) and refuses an assembly with a plate point above its
-elbow or a chain whose elbow is not out (the inverse's branch). Only the complete model is here; the 321
-closed form (coincident plate points) is to come.
+elbow or a chain whose elbow is not out (the inverse's branch). Two models: ``complete`` (72 errors) and
+``simplified`` (alias ``321``, the kind's classical model: a 3-2-1 platform's coincident plate points, 63
+errors, the forward model in closed form).
 """
 
 from __future__ import annotations
@@ -37,15 +38,19 @@ from pkmcal.robots.base import ALL_POSE_ROWS, Kind, Pose, Robot, RobotModel
 from pkmcal.robots.hexa.kinematics import (
     COMPLETE_LAYOUT,
     N_CHAINS,
+    SIMPLIFIED_LAYOUT,
     Chains,
     HexaGeometry,
     chains,
     elbows,
     forward,
+    forward_321,
+    groups_321,
     inverse,
     inverse_reach,
     joint_jacobian,
     pose_sensitivity,
+    simplified_to_complete,
     tcp_rows,
 )
 from pkmcal.rotations import left_jacobian, rotation_matrix, rotation_vector, skew
@@ -118,9 +123,7 @@ class HexaComplete(RobotModel):
         qa = self._q(q)
         ch = self._ch(dk)
         n = qa.shape[0]
-        p0 = np.broadcast_to(self._home_p, (n, 3)).copy()
-        R0 = np.broadcast_to(self._home_R, (n, 3, 3)).copy()
-        p, R, E, d = forward(ch, qa, p0, R0)
+        p, R, E, d = self._assemble(ch, qa)
         P = E + d
         above = P[..., 2] >= E[..., 2]
         if np.any(above):
@@ -135,6 +138,13 @@ class HexaComplete(RobotModel):
             )
         tcp = p + np.einsum("nij,j->ni", R, self.robot.tool_vector)
         return ch, qa, Pose(tcp=tcp, R=R, extra=(p, d))
+
+    def _assemble(self, ch: Chains, q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The plate's pose ``p, R``, the elbows and ``d = P - E`` at joints ``q``: Newton from home."""
+        n = q.shape[0]
+        p0 = np.broadcast_to(self._home_p, (n, 3)).copy()
+        R0 = np.broadcast_to(self._home_R, (n, 3, 3)).copy()
+        return forward(ch, q, p0, R0)
 
     def forward_pose(self, q: ArrayLike, dk: ArrayLike | None = None) -> Pose:
         return self._solve(q, dk)[2]
@@ -250,6 +260,43 @@ class HexaComplete(RobotModel):
         return True
 
 
+class HexaSimplified(HexaComplete):
+    """The 3-2-1 platform's model: the complete model with each group's plate points one point
+    (:data:`~pkmcal.robots.hexa.kinematics.SIMPLIFIED_LAYOUT`, 63 errors) and the forward model in closed
+    form (:func:`~pkmcal.robots.hexa.kinematics.forward_321`, three trilaterations; the complete model's
+    Newton gives the same poses to 1e-9 mm at the nominal robot, ``tests/test_hexa.py``). For a robot whose
+    plate points are not 3-2-1, building it is an error."""
+
+    model = "simplified"
+    layout = SIMPLIFIED_LAYOUT
+
+    def __init__(self, robot: Robot) -> None:
+        super().__init__(robot)
+        self._groups = groups_321(self.geometry.plate_points)
+        self._to_complete = simplified_to_complete(self._groups)
+
+    def _ch(self, dk: ArrayLike | None) -> Chains:
+        if dk is None:
+            return self._nominal
+        return chains(self.geometry, self._to_complete @ self.layout.error_vector(dk, "dk"))
+
+    def _assemble(self, ch: Chains, q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        p, R, E, d, ok = forward_321(ch, q, self._groups, self._home_R)
+        if not np.all(ok):
+            k = int(np.argmin(ok))
+            raise pose_error(
+                "the 3-2-1 HEXA does not assemble at {pose} (the rods' spheres do not meet)", k, len(q)
+            )
+        return p, R, E, d
+
+    def sensitivity(
+        self, q: ArrayLike, dk: ArrayLike | None = None, *, pose: Pose | None = None
+    ) -> FloatArray:
+        """The complete model's sensitivity at this geometry, through the map of the 63 errors to the 72."""
+        out: FloatArray = super().sensitivity(q, dk, pose=pose) @ self._to_complete
+        return out
+
+
 def read_geometry(table: Mapping[str, Any], source: str) -> HexaGeometry:
     """The ``[geometry]`` table (without ``tcp``); errors name ``source`` and the key."""
     unknown = sorted(set(table) - set(GEOMETRY_KEYS))
@@ -332,12 +379,23 @@ def default_robot() -> Robot:
 KIND = Kind(
     name=NAME,
     geometry_type=HexaGeometry,
-    models={"complete": HexaComplete},
+    models={"complete": HexaComplete, "simplified": HexaSimplified},
     read_geometry=read_geometry,
     write_geometry=write_geometry,
     check_robot=check_robot,
     default_robot=default_robot,
     joint_display="deg",
+    aliases={"321": "simplified"},
+    classical_model="simplified",
 )
 
-__all__ = ["COMPLETE_LAYOUT", "KIND", "HexaComplete", "HexaGeometry", "default_robot", "demo_geometry"]
+__all__ = [
+    "COMPLETE_LAYOUT",
+    "KIND",
+    "SIMPLIFIED_LAYOUT",
+    "HexaComplete",
+    "HexaGeometry",
+    "HexaSimplified",
+    "default_robot",
+    "demo_geometry",
+]

@@ -339,3 +339,136 @@ def tcp_rows(S: FloatArray, R: FloatArray, tool: FloatArray) -> FloatArray:
     out = S.copy()
     out[:, :3] = S[:, :3] - skew(rt) @ S[:, 3:]
     return out
+
+
+# ------------------------------------------------------------------------------------- the 321 model
+#: Plate points closer than this (mm) are one point (the 3-2-1 platform's groups).
+COINCIDENT_MM = 1e-9
+
+
+def groups_321(plate_points: ArrayLike) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
+    """The chains of each plate point of a 3-2-1 platform, largest group first: ``(three, two, one)``.
+
+    Raises
+    ------
+    PkmcalError
+        When the plate points are not three points carrying three, two and one rods.
+    """
+    c = np.asarray(plate_points, dtype=float)
+    groups: list[list[int]] = []
+    for i in range(N_CHAINS):
+        for g in groups:
+            if np.linalg.norm(c[i] - c[g[0]]) <= COINCIDENT_MM:
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    sizes = sorted((len(g) for g in groups), reverse=True)
+    if sizes != [3, 2, 1]:
+        raise PkmcalError(
+            "the simplified (321) model is for a 3-2-1 platform: three rods at one plate point, two at a "
+            f"second, one at a third; these plate points carry {', '.join(map(str, sizes))} rods"
+        )
+    ordered = sorted(groups, key=len, reverse=True)
+    return tuple(ordered[0]), tuple(ordered[1]), tuple(ordered[2])
+
+
+def trilaterate(
+    c1: FloatArray, r1: ArrayLike, c2: FloatArray, r2: ArrayLike, c3: FloatArray, r3: ArrayLike
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """The two points (N, 3) at distances ``r1, r2, r3`` from ``c1, c2, c3`` (N, 3), the one on the
+    ``+ (c2 - c1) x (c3 - c1)`` side first, and where they exist (N,)."""
+    r1, r2, r3 = (np.asarray(r, dtype=float) for r in (r1, r2, r3))
+    d12 = c2 - c1
+    d = np.linalg.norm(d12, axis=-1)
+    ex = d12 / d[:, None]
+    d13 = c3 - c1
+    i = np.einsum("ni,ni->n", ex, d13)
+    ey = d13 - i[:, None] * ex
+    j = np.linalg.norm(ey, axis=-1)
+    ey = ey / j[:, None]
+    ez = np.cross(ex, ey)
+    x = (r1**2 - r2**2 + d**2) / (2.0 * d)
+    y = (r1**2 - r3**2 + i**2 + j**2) / (2.0 * j) - (i / j) * x
+    z2 = r1**2 - x**2 - y**2
+    ok = z2 > 0.0
+    z = np.sqrt(np.where(ok, z2, 0.0))
+    base = c1 + x[:, None] * ex + y[:, None] * ey
+    return base + z[:, None] * ez, base - z[:, None] * ez, ok
+
+
+def plate_from_points(P: FloatArray, c: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The plate pose ``(p, R)`` (N, 3), (N, 3, 3) that puts plate points ``c`` (3, 3) at ``P`` (N, 3, 3)
+    (three points of a rigid triangle: exact)."""
+
+    def frame(a: FloatArray, b: FloatArray, cc: FloatArray) -> FloatArray:
+        e1 = b - a
+        e1 = e1 / np.linalg.norm(e1, axis=-1, keepdims=True)
+        e2 = (cc - a) - np.einsum("...i,...i->...", cc - a, e1)[..., None] * e1
+        e2 = e2 / np.linalg.norm(e2, axis=-1, keepdims=True)
+        return np.stack([e1, e2, np.cross(e1, e2)], axis=-1)
+
+    Fb = frame(P[:, 0], P[:, 1], P[:, 2])
+    Fp = frame(c[0], c[1], c[2])
+    R = Fb @ Fp.T
+    p = P[:, 0] - R @ c[0]
+    return p, R
+
+
+def forward_321(
+    ch: Chains, q: FloatArray, groups: tuple[tuple[int, ...], ...], R_ref: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
+    """The 3-2-1 platform's forward model in closed form: three successive trilaterations.
+
+    The point of three rods meets their three spheres (the lower of the two roots); the point of two rods
+    meets their spheres and the sphere about the first point (the plate's side); the point of one rod the
+    same with the first two. Of the four assemblies left, the one whose orientation is nearest ``R_ref``
+    (the home pose). Returns ``p, R, E, d`` and where the mechanism assembles (N,).
+    """
+    A, B, C = groups
+    E = elbows(ch, q)
+    cA, cB, cC = ch.c[A[0]], ch.c[B[0]], ch.c[C[0]]
+    up, down, ok = trilaterate(E[:, A[0]], ch.rod[A[0]], E[:, A[1]], ch.rod[A[1]], E[:, A[2]], ch.rod[A[2]])
+    PA = np.where((up[:, 2] < down[:, 2])[:, None], up, down)
+    best_R = np.zeros((q.shape[0], 3, 3))
+    best_p = np.zeros((q.shape[0], 3))
+    best_turn = np.full(q.shape[0], np.inf)
+    B_up, B_down, ok_b = trilaterate(
+        E[:, B[0]], ch.rod[B[0]], E[:, B[1]], ch.rod[B[1]], PA, np.linalg.norm(cB - cA)
+    )
+    for PB in (B_up, B_down):
+        sols = trilaterate(E[:, C[0]], ch.rod[C[0]], PA, np.linalg.norm(cC - cA), PB, np.linalg.norm(cC - cB))
+        for PC in sols[:2]:
+            p, R = plate_from_points(np.stack([PA, PB, PC], axis=1), np.stack([cA, cB, cC]))
+            cos = (np.trace(np.swapaxes(R_ref, -1, -2) @ R, axis1=-2, axis2=-1) - 1.0) / 2.0
+            turn = np.where(ok_b & sols[2], -cos, np.inf)
+            take = turn < best_turn
+            best_turn[take], best_R[take], best_p[take] = turn[take], R[take], p[take]
+    ok = ok & np.isfinite(best_turn)
+    d = best_p[:, None, :] + np.einsum("nij,kj->nki", best_R, ch.c) - E
+    return best_p, best_R, E, d, ok
+
+
+#: The simplified (321) model's errors: per chain the first 9 of the complete ones, then the plate point of
+#: each group (``p3``: the point of three rods, ``p2``, ``p1``), 63.
+SIMPLIFIED_LAYOUT = ParameterLayout(
+    names=tuple(
+        [n.format(i=i) for i in range(1, N_CHAINS + 1) for n, _ in _PER_CHAIN[:9]]
+        + [f"p{k}_{c}" for k in (3, 2, 1) for c in "xyz"]
+    ),
+    units=tuple([u for _ in range(N_CHAINS) for _, u in _PER_CHAIN[:9]] + ["mm"] * 9),
+)
+
+
+def simplified_to_complete(groups: tuple[tuple[int, ...], ...]) -> FloatArray:
+    """The (72, 63) matrix taking the simplified errors to the complete ones: a chain's first 9 are its
+    own; its plate point's error is its group's."""
+    M = np.zeros((COMPLETE_LAYOUT.size, SIMPLIFIED_LAYOUT.size))
+    for i in range(N_CHAINS):
+        for k in range(9):
+            M[i * PER_CHAIN + k, i * 9 + k] = 1.0
+    for g, chains_of in enumerate(groups):
+        for i in chains_of:
+            for c in range(3):
+                M[i * PER_CHAIN + 9 + c, N_CHAINS * 9 + 3 * g + c] = 1.0
+    return M
