@@ -25,6 +25,7 @@ $(VENV)/.installed-test: $(BIN)/python pyproject.toml $(LOCK)
 demo: $(VENV)/.installed
 	$(BIN)/pkmcal reproduce planar --out out/planar
 	$(BIN)/pkmcal reproduce delta --out out/delta
+	$(BIN)/pkmcal reproduce hexa --out out/hexa
 	$(BIN)/pkmcal reproduce linear-delta --out out/linear-delta
 	$(BIN)/pkmcal reproduce printer --out out/printer
 

@@ -186,3 +186,19 @@ def test_the_321_model_is_for_a_321_platform() -> None:
     HexaComplete(spread)  # the complete model takes any plate points
     with pytest.raises(PkmcalError, match=r"the simplified \(321\) model is for a 3-2-1 platform"):
         HexaSimplified(spread)
+
+
+def test_the_hexa_study_orders_the_strategies(tmp_path: Path) -> None:
+    """``pkmcal reproduce hexa`` (fewer evaluation poses): no calibration is millimetres off, the 321 model
+    leaves its plate points' departures, the complete model reaches about the noise floor at both tools."""
+    from pkmcal.studies.hexa import HexaStudyConfig, run_hexa_study, study_summary
+
+    summary = study_summary(run_hexa_study(HexaStudyConfig(eval_poses=80)))
+    assert summary["rank"] == 66
+    for h, per in summary["evaluation"].items():  # type: ignore[attr-defined]
+        rms = {s: v["rms_mm"] for s, v in per.items()}
+        assert rms["none"] > 0.5 > rms["simplified"] > rms["nonlinear"], (h, rms)
+        assert per["nonlinear"]["ratio_to_floor"] < 3.0, (h, per["nonlinear"])
+    res = run_cli("reproduce", "hexa", "--out", tmp_path / "h", "--poses", "40")
+    assert res.returncode == 0, res.stderr
+    assert json.loads((tmp_path / "h" / "summary.json").read_text())["mechanism"] == "hexa"

@@ -1,4 +1,4 @@
-"""``pkmcal reproduce planar | delta | linear-delta``: the paper's studies (``reproduce printer`` is in
+"""``pkmcal reproduce planar | delta | hexa | linear-delta``: the paper's studies (``reproduce printer`` is in
 :mod:`pkmcal.cli.printer`)."""
 
 from __future__ import annotations
@@ -174,6 +174,38 @@ def reproduce_delta(
         result = run_delta_study(cfg)
     summary = study_summary(result)
     figures = _write_study(out, summary, result, -cfg.geometry.tcp[2], "Delta", "TCP", "workspace", "tool")
+    _print_evaluation(summary)
+    console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
+
+
+@reproduce_app.command("hexa")
+def reproduce_hexa(
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/hexa"),
+    seed: Annotated[int, typer.Option(help="Seed of errors, poses and noise.")] = 0,
+    poses: Annotated[int, typer.Option(help="Identification poses.")] = 60,
+    noise_mm: Annotated[float, typer.Option(help="Position noise, std per axis (mm).")] = 0.01,
+    noise_deg: Annotated[float, typer.Option(help="Orientation noise, std per axis (deg).")] = 0.002,
+    errors_mm: Annotated[float, typer.Option(help="Std of the length and position errors (mm).")] = 0.1,
+    errors_deg: Annotated[
+        float, typer.Option(help="Std of the actuator axes' and joints' errors (deg).")
+    ] = 0.01,
+) -> None:
+    """The same comparison on the 321-HEXA: no calibration, the 321 model, the complete model at first order
+    and nonlinear, at two tools."""
+    from pkmcal.studies.hexa import HexaStudyConfig, run_hexa_study, study_summary
+
+    cfg = HexaStudyConfig(
+        seed=seed,
+        poses=poses,
+        noise_mm=noise_mm,
+        noise_deg=noise_deg,
+        errors_mm=errors_mm,
+        errors_deg=errors_deg,
+    )
+    with console.status("simulating, identifying and evaluating the HEXA..."):
+        result = run_hexa_study(cfg)
+    summary = study_summary(result)
+    figures = _write_study(out, summary, result, cfg.tool_lengths[0], "HEXA", "TCP", "workspace", "tool")
     _print_evaluation(summary)
     console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
 
