@@ -8,6 +8,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from pkmcal.robots import hexa
+from pkmcal.robots.hexa import kinematics as kin
 from pkmcal.robots.linear_delta import complete as linear
 from pkmcal.robots.rodplate import plate_points
 from pkmcal.robots.rotary_delta import complete as delta
@@ -159,9 +161,59 @@ def linear_delta_figure() -> None:
     print(f"wrote {out}")
 
 
+def hexa_figure() -> None:
+    """The 321-HEXA: docs/img/hexa_conventions.png, drawn from the model at its home pose."""
+    robot = hexa.default_robot()
+    model = hexa.HexaComplete(robot)
+    ch = model._nominal
+    q = kin.inverse(ch, model._home_p[None], model._home_R[None])
+    pose = model.forward_pose(q)
+    E = kin.elbows(ch, q)[0]
+    p = pose.tcp[0] - robot.tool_vector
+    P = p + ch.c
+    C = pose.tcp[0]
+    fig, (top, side) = plt.subplots(1, 2, figsize=(12, 6), constrained_layout=True)
+    for i in range(kin.N_CHAINS):
+        for ax, (a, b) in ((top, (0, 1)), (side, (0, 2))):
+            ax.plot([ch.B[i, a], E[i, a]], [ch.B[i, b], E[i, b]], color=f"C{i}", lw=4, alpha=0.6)
+            ax.plot([E[i, a], P[i, a]], [E[i, b], P[i, b]], color=f"C{i}", lw=1.5)
+            ax.plot(*ch.B[i, [a, b]], "ko", ms=4)
+        top.annotate("", ch.B[i, :2] + 80 * ch.u[i, :2], ch.B[i, :2], arrowprops={"arrowstyle": "->"})
+        top.text(*(ch.B[i, :2] + 90 * ch.u[i, :2]), f"$u_{i + 1}$", fontsize=10)
+        top.text(*(ch.B[i, :2] - 40 * ch.w[i, :2]), f"$B_{i + 1}$", fontsize=9)
+        top.text(*E[i, :2], f"  $E_{i + 1}$", fontsize=8)
+    groups = kin.groups_321(robot.geometry.plate_points)
+    offsets = ((10, -14), (10, 6), (-150, -14))  # points: keep the three labels apart
+    for g, chains_of, off in zip(("three rods", "two rods", "one rod"), groups, offsets, strict=True):
+        label = f"{g}: chain{'s' if len(chains_of) > 1 else ''} {', '.join(str(i + 1) for i in chains_of)}"
+        top.annotate(label, P[chains_of[0], :2], xytext=off, textcoords="offset points", fontsize=8)
+    top.plot(*P[[groups[0][0], groups[1][0], groups[2][0], groups[0][0]]].T[:2], color="0.3", lw=1.0)
+    top.set_title(
+        "top view, z towards the reader: axes u_i through B_i,\n"
+        "arms (thick) to the elbows E_i, rods to the plate",
+        fontsize=10,
+    )
+    side.plot(*C[[0, 2]], "r*", ms=12, label="TCP = p + R tcp")
+    side.plot(*p[[0, 2]], "ks", ms=6, label="plate origin p (home: level, centred)")
+    side.plot([p[0], C[0]], [p[2], C[2]], "r--", lw=1)
+    side.axhline(0, color="0.6", lw=0.8)
+    q_deg = ", ".join(f"{v:.1f}" for v in np.degrees(q[0]))
+    side.set_title(f"side view (x-z), home: q = ({q_deg}) deg", fontsize=10)
+    side.legend(loc="lower left", fontsize=8)
+    for ax, lab in ((top, ("x (mm)", "y (mm)")), (side, ("x (mm)", "z (mm)"))):
+        ax.set_aspect("equal")
+        ax.set_xlabel(lab[0])
+        ax.set_ylabel(lab[1])
+        ax.grid(True, alpha=0.3)
+    out = Path(__file__).parent / "img" / "hexa_conventions.png"
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
+
+
 def main() -> None:
     delta_figure()
     linear_delta_figure()
+    hexa_figure()
 
 
 if __name__ == "__main__":

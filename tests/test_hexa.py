@@ -202,3 +202,29 @@ def test_the_hexa_study_orders_the_strategies(tmp_path: Path) -> None:
     res = run_cli("reproduce", "hexa", "--out", tmp_path / "h", "--poses", "40")
     assert res.returncode == 0, res.stderr
     assert json.loads((tmp_path / "h" / "summary.json").read_text())["mechanism"] == "hexa"
+
+
+def test_a_target_file_of_positions_keeps_the_home_orientation(tmp_path: Path) -> None:
+    """``compensate`` on a HEXA with targets ``x, y, z`` only: the plate keeps its home orientation (the
+    same joints as with ``rx, ry, rz = 0`` given), and it says so."""
+    cal = tmp_path / "c.json"
+    meas = tmp_path / "m.csv"
+    assert (
+        run_cli("simulate", "--robot", EXAMPLE, "--poses", "40", "--seed", "2", "--out", meas).returncode == 0
+    )
+    assert run_cli("identify", "--robot", EXAMPLE, "--measurements", meas, "--out", cal).returncode == 0
+    xyz, full = tmp_path / "xyz.csv", tmp_path / "full.csv"
+    rows = [(10.0, -20.0, -560.0), (-35.5, 12.25, -600.0)]
+    xyz.write_text("x,y,z\n" + "".join(f"{a},{b},{c}\n" for a, b, c in rows))
+    full.write_text("x,y,z,rx,ry,rz\n" + "".join(f"{a},{b},{c},0,0,0\n" for a, b, c in rows))
+    outs = []
+    for targets in (xyz, full):
+        out = tmp_path / f"q_{targets.stem}.csv"
+        res = run_cli(
+            "compensate", "--robot", EXAMPLE, "--calibration", cal, "--targets", targets, "--out", out
+        )
+        assert res.returncode == 0, res.stderr
+        outs.append((out.read_text(), res.stderr))
+    assert outs[0][0] == outs[1][0]
+    assert "keeps the home orientation" in " ".join(outs[0][1].split())
+    assert "keeps the home" not in " ".join(outs[1][1].split())

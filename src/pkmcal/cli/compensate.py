@@ -94,7 +94,16 @@ def compensate(
     with result_file(out) as fh:
         columns = operational.names if output == "cartesian" else joint_columns(joints)
         fh.write(",".join(columns) + "\n")
-        for first_row, x in iter_targets(targets, layout=operational):
+        defaults = bound.target_defaults
+        left_out = _left_out(targets, operational.names, defaults)
+        if left_out:
+            kept = ", ".join(f"{n} = {defaults[n]:g}" for n in left_out)
+            err_console.print(
+                f"note: {targets} has no {', '.join(left_out)} column(s): every target keeps the home "
+                f"orientation ({kept}, internal units)",
+                highlight=False,
+            )
+        for first_row, x in iter_targets(targets, layout=operational, defaults=defaults):
             try:
                 rows = compute(x)
             except PkmcalError as exc:
@@ -129,3 +138,17 @@ def _failing_rows(compute: Callable[[Any], Any], x: Any, first_row: int = 2) -> 
         if len(bad) == 5:
             break
     return "; ".join(bad)
+
+
+def _left_out(path: Path, names: tuple[str, ...], defaults: Any) -> list[str]:
+    """The columns of ``names`` with a default that the file's header does not have."""
+    if not defaults:
+        return []
+    import csv
+
+    try:
+        with Path(path).open(newline="", encoding="utf-8-sig", errors="replace") as fh:
+            header = [h.strip() for h in next(csv.reader(fh), [])]
+    except OSError:
+        return []  # the reader names the file
+    return [n for n in names if n in defaults and n not in header]

@@ -32,7 +32,7 @@ import itertools
 import math
 import re
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -266,16 +266,20 @@ def _to_internal(values: FloatArray, lay: ParameterLayout) -> FloatArray:
 
 
 def iter_targets(
-    path: str | Path, chunk_rows: int = 100_000, layout: ParameterLayout | None = None
+    path: str | Path,
+    chunk_rows: int = 100_000,
+    layout: ParameterLayout | None = None,
+    defaults: Mapping[str, float] | None = None,
 ) -> Iterator[tuple[int, FloatArray]]:
     """Targets read in chunks: yields ``(file row of the chunk's first line, (n, n_op))``, internal units.
 
     The columns are ``layout``'s names (a model's :attr:`~pkmcal.robots.base.RobotModel.operational`;
-    angles in degrees in the file), ``x,y,z`` (mm) without one. Memory stays bounded whatever the file's
-    length. Chunks are parsed by NumPy's C reader; a chunk it
-    refuses (text, an empty or quoted cell, NaN, a row wider than the header, a byte that is not UTF-8)
-    is parsed again cell by cell so that the error names the row and column, as :func:`read_targets`
-    does.
+    angles in degrees in the file), ``x,y,z`` (mm) without one. A column of ``defaults`` (name: value in
+    internal units, a model's :attr:`~pkmcal.robots.base.RobotModel.target_defaults`) may be left out of
+    the file: every row then takes its value. Memory stays bounded whatever the file's length. Chunks are
+    parsed by NumPy's C reader; a chunk it refuses (text, an empty or quoted cell, NaN, a row wider than
+    the header, a byte that is not UTF-8) is parsed again cell by cell so that the error names the row and
+    column, as :func:`read_targets` does.
     """
     p = Path(path)
     try:
@@ -299,10 +303,25 @@ def iter_targets(
         except csv.Error as exc:
             raise PkmcalError(f"{p}, row {row_no}: not readable as CSV ({exc})") from None
         _check_header(p, header)
-        lay = _target_layout(layout)
+        full = _target_layout(layout)
+        fill = {n: float(v) for n, v in (defaults or {}).items() if n in full.names and n not in header}
+        keep = [j for j, n in enumerate(full.names) if n not in fill]
+        lay = ParameterLayout(
+            names=tuple(full.names[j] for j in keep), units=tuple(full.units[j] for j in keep)
+        )
         _columns(p, header, [], lay.names)
         idx = [header.index(n) for n in lay.names]
         bounds = np.array([_bound(n, u)[0] for n, u in zip(lay.names, lay.display_units, strict=True)])
+
+        def complete(values: FloatArray) -> FloatArray:
+            if not fill:
+                return values
+            out = np.empty((values.shape[0], full.size))
+            out[:, keep] = values
+            for n, v in fill.items():
+                out[:, full.names.index(n)] = v
+            return out
+
         count = 0
         while True:
             lines = list(itertools.islice(fh, chunk_rows))
@@ -315,7 +334,7 @@ def iter_targets(
                 numbered = [(first + k, ln) for k, ln in enumerate(lines) if ln.strip()]
                 values = _scan_chunk(p, header, numbered, lay)
             if values.shape[0]:
-                yield first, _to_internal(values, lay)
+                yield first, complete(_to_internal(values, lay))
                 count += values.shape[0]
         if count == 0:
             raise PkmcalError(f"{p} has a header but no data rows")

@@ -207,6 +207,12 @@ class RobotModel(abc.ABC):
         )
 
     @property
+    def target_defaults(self) -> Mapping[str, float]:
+        """Target coordinates a target file may leave out, and the value each then takes (internal units):
+        none by default (the HEXA's orientation keeps its home value)."""
+        return {}
+
+    @property
     def predicts_orientation(self) -> bool:
         """Whether the model predicts the plate's rotation: all of :data:`ROTATION_ROWS` in
         :attr:`pose_rows` (a measured orientation can then be used)."""

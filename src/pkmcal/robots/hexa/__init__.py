@@ -104,6 +104,12 @@ class HexaComplete(RobotModel):
         self._radius = max(float(np.linalg.norm(c - c.mean(axis=0), axis=1).max()), 1.0)
 
     @property
+    def target_defaults(self) -> Mapping[str, float]:
+        """A target file with ``x, y, z`` only keeps the plate's home orientation (``rx, ry, rz``)."""
+        rv = rotation_vector(self._home_R[None])[0]
+        return {"rx": float(rv[0]), "ry": float(rv[1]), "rz": float(rv[2])}
+
+    @property
     def characteristic_length(self) -> float:
         """The longest rod (mm)."""
         return float(max(self.geometry.rod_length))
