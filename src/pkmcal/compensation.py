@@ -60,6 +60,12 @@ class CompensableModel(Protocol):
         ...
 
 
+def position_columns(model: CompensableModel) -> list[int]:
+    """The operational coordinates that are TCP positions (rows 0-2 of ``X``), by their column: an accuracy
+    in mm is over these, never over an angle (the HEXA's rotation vector)."""
+    return [k for k, r in enumerate(model.operational_rows) if r < 3]
+
+
 def predicted_pose_error(model: CompensableModel, q: ArrayLike, dk: ArrayLike) -> FloatArray:
     """First-order pose error of the real robot at joints ``q``, eq. (30): ``dX = S_C(q) dk``.
 
@@ -163,11 +169,13 @@ def tcp_standard_deviation(
     Returns
     -------
     sigma : ndarray, shape (N,)
-        ``sqrt(trace(S_b C S_b^T))`` over the operational rows (mm): the standard deviation of the
-        operational coordinate for a 1-dof mechanism, the RMS of the TCP position error norm for the Delta.
+        ``sqrt(trace(S_b C S_b^T))`` over the operational rows that are positions (mm,
+        :func:`position_columns`): the standard deviation of the operational coordinate for a 1-dof
+        mechanism, the RMS of the TCP position error norm for the Delta and the HEXA (its angles apart).
     """
     S = model.sensitivity(np.asarray(q, dtype=float), model.layout.check_vector(dk, "dk"))
-    Sb = S[:, list(model.operational_rows), :][:, :, list(base)]
+    rows = [model.operational_rows[k] for k in position_columns(model)]
+    Sb = S[:, rows, :][:, :, list(base)]
     C = np.asarray(covariance, dtype=float)
     var = np.einsum("nij,jk,nik->n", Sb, C, Sb)
     return np.sqrt(np.maximum(var, 0.0))
@@ -194,7 +202,8 @@ def compensation_accuracy(model: CompensableModel, targets: ArrayLike, dk: Array
         t0 = time.perf_counter()
         q = method(model, x, dkv)
         seconds = time.perf_counter() - t0
-        err = np.linalg.norm(model.forward_operational(q, dkv) - x, axis=-1)
+        pos = position_columns(model)
+        err = np.linalg.norm((model.forward_operational(q, dkv) - x)[:, pos], axis=-1)
         out[name] = {
             "model_error_max_mm": float(np.max(err)),
             "model_error_rms_mm": float(np.sqrt(np.mean(err**2))),

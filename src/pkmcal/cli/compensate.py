@@ -18,7 +18,14 @@ from pkmcal.errors import PkmcalError
 def compensate(
     robot: Annotated[Path, ROBOT_OPT],
     calibration: Annotated[Path, typer.Option("--calibration", help="Calibration file from identify.")],
-    targets: Annotated[Path, typer.Option("--targets", help="Target CSV x,y,z (mm, base frame).")],
+    targets: Annotated[
+        Path,
+        typer.Option(
+            "--targets",
+            help="Target CSV x,y,z (mm, base frame); a 6-dof kind's (the HEXA) also rx,ry,rz (the plate's "
+            "rotation vector, deg; left out: the home orientation).",
+        ),
+    ],
     out: Annotated[
         Path,
         typer.Option(

@@ -487,7 +487,7 @@ def calibration_workspace_error(
     if not np.all(np.isfinite(C)):
         raise PkmcalError("calibration: the covariance matrix has non-finite values")
     try:
-        q_c = calibration.compensate(x)
+        q_c = calibration.compensate(model.forward_operational(q))  # the targets (a HEXA's: full poses)
         compensated = True
     except PkmcalError:
         q_c, compensated = q, False

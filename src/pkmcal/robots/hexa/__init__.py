@@ -163,8 +163,12 @@ class HexaComplete(RobotModel):
     def sensitivity(
         self, q: ArrayLike, dk: ArrayLike | None = None, *, pose: Pose | None = None
     ) -> FloatArray:
-        """``S_C`` (N, 6, 72): the TCP and the plate's rotation (left perturbation)."""
-        ch, qa, sol = self._solve(q, dk)
+        """``S_C`` (N, 6, 72): the TCP and the plate's rotation (left perturbation). ``pose``, the forward
+        solution at the same joints and errors, saves the solve."""
+        if pose is not None and isinstance(pose.extra, tuple) and len(pose.extra) == 2:
+            ch, qa, sol = self._ch(dk), self._q(q), pose
+        else:
+            ch, qa, sol = self._solve(q, dk)
         _, d = sol.extra
         S, _ = pose_sensitivity(ch, qa, sol.R, d)
         return tcp_rows(S, sol.R, self.robot.tool_vector)
