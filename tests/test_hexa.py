@@ -228,3 +228,19 @@ def test_a_target_file_of_positions_keeps_the_home_orientation(tmp_path: Path) -
     assert outs[0][0] == outs[1][0]
     assert "keeps the home orientation" in " ".join(outs[0][1].split())
     assert "keeps the home" not in " ".join(outs[1][1].split())
+
+
+def test_a_target_out_of_reach_is_named_with_its_coordinates(tmp_path: Path) -> None:
+    """The refusal names the file's row and each coordinate with its unit (angles in deg)."""
+    cal = tmp_path / "c.json"
+    meas = tmp_path / "m.csv"
+    assert run_cli("simulate", "--robot", EXAMPLE, "--poses", "30", "--out", meas).returncode == 0
+    assert run_cli("identify", "--robot", EXAMPLE, "--measurements", meas, "--out", cal).returncode == 0
+    bad = tmp_path / "bad.csv"
+    bad.write_text("x,y,z,rx,ry,rz\n0,0,-560,0,0,0\n0,0,-2000,0,0,5\n")
+    out = tmp_path / "q.csv"
+    res = run_cli("compensate", "--robot", EXAMPLE, "--calibration", cal, "--targets", bad, "--out", out)
+    message = " ".join(res.stderr.split())
+    assert res.returncode == 2 and not out.exists()
+    assert "row 3 (x 0 mm, y 0 mm, z -2000 mm, rx 0 deg, ry 0 deg, rz 5 deg)" in message, message
+    assert "out of reach of chain" in message

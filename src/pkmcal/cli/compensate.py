@@ -12,6 +12,7 @@ from rich.markup import escape
 
 from pkmcal.cli import ROBOT_OPT, _model, app, err_console, result_file, summary_console
 from pkmcal.errors import PkmcalError
+from pkmcal.params import ParameterLayout
 
 
 @app.command()
@@ -114,7 +115,7 @@ def compensate(
             try:
                 rows = compute(x)
             except PkmcalError as exc:
-                detail = _failing_rows(compute, x, first_row) or exc
+                detail = _failing_rows(compute, x, first_row, operational) or exc
                 raise PkmcalError(f"{targets}: {detail}") from exc
             if output == "cartesian":
                 shown_rows = rows if np.all(shown_scale == 1.0) else rows * shown_scale
@@ -133,15 +134,26 @@ def compensate(
     summary_console(out).print(f"wrote {total} {what} to {to} ({cal.model} model, {used})", highlight=False)
 
 
-def _failing_rows(compute: Callable[[Any], Any], x: Any, first_row: int = 2) -> str:
+def _failing_rows(
+    compute: Callable[[Any], Any], x: Any, first_row: int = 2, layout: ParameterLayout | None = None
+) -> str:
     """On the failure path only: which target rows ``compute`` (the command's one computation) fails on,
-    and why (first five)."""
+    and why (first five); each row's coordinates named by ``layout`` (the kind's operational one; angles
+    in degrees), ``x, y, z`` (mm) without one."""
     bad = []
     for k in range(x.shape[0]):
         try:
             compute(x[k : k + 1])
         except PkmcalError as exc:
-            bad.append(f"row {k + first_row} (x, y, z = {', '.join(f'{v:g}' for v in x[k])} mm): {exc}")
+            if layout is None or all(u == "mm" for u in layout.units):
+                where = f"x, y, z = {', '.join(f'{v:g}' for v in x[k])} mm"
+            else:
+                shown = x[k] * layout.display_scale()
+                where = ", ".join(
+                    f"{n} {v:g} {u}"
+                    for n, v, u in zip(layout.names, shown, layout.display_units, strict=True)
+                )
+            bad.append(f"row {k + first_row} ({where}): {exc}")
         if len(bad) == 5:
             break
     return "; ".join(bad)

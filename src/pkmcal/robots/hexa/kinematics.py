@@ -254,7 +254,7 @@ def inverse(ch: Chains, p: FloatArray, R: FloatArray) -> FloatArray:
     bad = ~reach
     if np.any(bad):
         k, i = (int(x) for x in np.argwhere(bad)[0])
-        raise pose_error(f"the plate pose {{pose}} is out of reach of chain {i + 1}", k, p.shape[0])
+        raise pose_error(f"{{pose}} is out of reach of chain {i + 1}", k, p.shape[0])
     return q
 
 
