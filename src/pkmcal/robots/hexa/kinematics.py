@@ -28,6 +28,11 @@ on the left (``R <- exp([dphi]x) R``): ``df_i = d_i . dp + (R c_i x d_i) . dphi 
 (the assembly with the plate below the elbows, found from the plate's home pose or a pose given); the
 inverse is closed form per chain (``A cos q + B sin q = C``), the elbow out: of the two roots, the elbow
 farther, horizontally, from the plate point it carries.
+
+The 3-2-1 platform (:func:`groups_321`, :func:`forward_321`): three rods meet at one plate point, two at a
+second, one at a third; its forward model is closed form, three successive trilaterations
+(:func:`trilaterate`), and its simplified errors (:data:`SIMPLIFIED_LAYOUT`, 63) map to the complete ones
+(:func:`simplified_to_complete`).
 """
 
 from __future__ import annotations
