@@ -244,3 +244,21 @@ def test_a_target_out_of_reach_is_named_with_its_coordinates(tmp_path: Path) -> 
     assert res.returncode == 2 and not out.exists()
     assert "row 3 (x 0 mm, y 0 mm, z -2000 mm, rx 0 deg, ry 0 deg, rz 5 deg)" in message, message
     assert "out of reach of chain" in message
+
+
+def test_the_compensation_accuracy_says_the_angle_apart(model: HexaComplete) -> None:
+    """For full-pose targets the accuracy in mm is the TCP's position and the angle is reported in deg on
+    its own (the angle between the orientations, not a difference of rotation vectors)."""
+    from pkmcal.compensation import compensation_accuracy, position_columns, rotation_columns
+
+    assert position_columns(model) == [0, 1, 2] and rotation_columns(model) == [3, 4, 5]
+    rng = np.random.default_rng(4)
+    dk = rng.standard_normal(COMPLETE_LAYOUT.size) * np.where(
+        np.array(COMPLETE_LAYOUT.units) == "mm", 0.1, 2e-4
+    )
+    x = model.forward_operational(model.workspace_joints(30, rng))
+    acc = compensation_accuracy(model, x, dk)
+    exact, approx = acc["exact"], acc["approx"]
+    assert isinstance(exact, dict) and isinstance(approx, dict)
+    assert exact["model_error_max_mm"] < 1e-9 and exact["model_error_max_deg"] < 1e-9
+    assert 0 < approx["model_error_max_deg"] < 0.5 and 0 < approx["model_error_max_mm"] < 0.5

@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout
+from pkmcal.rotations import rotation_matrix, rotation_vector
 
 
 class CompensableModel(Protocol):
@@ -64,6 +65,13 @@ def position_columns(model: CompensableModel) -> list[int]:
     """The operational coordinates that are TCP positions (rows 0-2 of ``X``), by their column: an accuracy
     in mm is over these, never over an angle (the HEXA's rotation vector)."""
     return [k for k, r in enumerate(model.operational_rows) if r < 3]
+
+
+def rotation_columns(model: CompensableModel) -> list[int]:
+    """The operational coordinates that are the plate's rotation vector (rows 3-5 of ``X``, all three or
+    none), by their column."""
+    cols = [k for k, r in enumerate(model.operational_rows) if r >= 3]
+    return cols if len(cols) == 3 else []
 
 
 def predicted_pose_error(model: CompensableModel, q: ArrayLike, dk: ArrayLike) -> FloatArray:
@@ -192,8 +200,10 @@ def compensation_accuracy(model: CompensableModel, targets: ArrayLike, dk: Array
     Returns
     -------
     dict
-        ``{"approx": {...}, "exact": {...}}`` with ``model_error_max_mm``, ``model_error_rms_mm`` and
-        ``microseconds_per_target``.
+        ``{"approx": {...}, "exact": {...}}`` with ``model_error_max_mm``, ``model_error_rms_mm`` (the TCP's
+        position) and ``microseconds_per_target``; for targets with the plate's orientation (the HEXA)
+        also ``model_error_max_deg`` and ``model_error_rms_deg``, the angle between the orientation reached
+        and the target's.
     """
     x = np.asarray(targets, dtype=float)
     dkv = model.layout.check_vector(dk, "dk")
@@ -203,10 +213,19 @@ def compensation_accuracy(model: CompensableModel, targets: ArrayLike, dk: Array
         q = method(model, x, dkv)
         seconds = time.perf_counter() - t0
         pos = position_columns(model)
-        err = np.linalg.norm((model.forward_operational(q, dkv) - x)[:, pos], axis=-1)
-        out[name] = {
+        reached = model.forward_operational(q, dkv)
+        err = np.linalg.norm((reached - x)[:, pos], axis=-1)
+        block: dict[str, float] = {
             "model_error_max_mm": float(np.max(err)),
             "model_error_rms_mm": float(np.sqrt(np.mean(err**2))),
             "microseconds_per_target": 1e6 * seconds / x.shape[0],
         }
+        rot = rotation_columns(model)
+        if rot:
+            # The angle between the orientation reached and the target's (not a difference of vectors).
+            turn = rotation_matrix(reached[:, rot]) @ np.swapaxes(rotation_matrix(x[:, rot]), -1, -2)
+            angle = np.degrees(np.linalg.norm(rotation_vector(turn), axis=-1))
+            block["model_error_max_deg"] = float(np.max(angle))
+            block["model_error_rms_deg"] = float(np.sqrt(np.mean(angle**2)))
+        out[name] = block
     return out
