@@ -500,6 +500,29 @@ class LinearIdentification:
         return residual_stats(self.residuals_after, self.row_units)
 
 
+def solve_on_columns(Raug: FloatArray, columns: Sequence[int]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The least-squares solution on ``columns`` of the factor ``Raug`` of the weighted ``[S_G, dX_G]``
+    (:func:`triangular_factor` with its ``rhs``, so its last column is the right-hand side), eq. (26).
+
+    The columns are scaled to unit norm for a well-conditioned solve (undone on the solution).
+
+    Returns
+    -------
+    values : ndarray, shape (b,)
+        The solution on ``columns`` (internal units).
+    R : ndarray, shape (b, b)
+        The triangular factor of the scaled columns (for the covariance).
+    cs : ndarray, shape (b,)
+        The column scales.
+    """
+    A = Raug[:, list(columns)]
+    cs = np.linalg.norm(A, axis=0)
+    Q, R = np.linalg.qr(A / cs)
+    z = scipy.linalg.solve_triangular(R, Q.T @ Raug[:, -1])
+    values: FloatArray = z / cs
+    return values, R, cs
+
+
 def identify_linear(
     S_G: ArrayLike,
     dX_G: ArrayLike,
@@ -562,12 +585,7 @@ def identify_linear(
             f"at least {numeric + 1} are needed (more poses, heights or distances, or fewer parameters)"
         )
     base = list(ident.base)
-    A = Raug[:, base]
-    # Column scaling for a well-conditioned solve; undone on the solution and covariance.
-    cs = np.linalg.norm(A, axis=0)
-    Q, R = np.linalg.qr(A / cs)
-    z = scipy.linalg.solve_triangular(R, Q.T @ Raug[:, n])
-    values = z / cs
+    values, R, cs = solve_on_columns(Raug, base)
     Rinv = scipy.linalg.solve_triangular(R, np.eye(b))
     cov = (Rinv @ Rinv.T) / np.outer(cs, cs)
     full = np.zeros(n)

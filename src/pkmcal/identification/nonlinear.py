@@ -52,6 +52,8 @@ MAX_OUTER = 8
 MONOTONE_AFTER = 3
 #: A parameter already free stays free up to this multiple of ``max_std``.
 HYSTERESIS = 1.5
+#: Tolerances of every least-squares run (``xtol``, ``ftol``, ``gtol`` of SciPy).
+FIT_TOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -277,7 +279,7 @@ def identify_nonlinear(
             shift = W[:, out] @ (dk[out] - held_at[out])
             held[list(free)] += np.linalg.lstsq(W[:, list(free)], shift, rcond=None)[0]
         dk = held
-        result = _fit(
+        result = fit_free(
             residual, jacobian, weight, dk, list(free), max_evaluations, loss, report, jacobian_owned, last
         )
         last.clear()
@@ -358,7 +360,7 @@ class _Progress:
             self.callback(fraction)
 
 
-def _fit(
+def fit_free(
     residual: Callable[[FloatArray], FloatArray],
     jacobian: Callable[[FloatArray], FloatArray],
     weight: FloatArray,
@@ -370,7 +372,10 @@ def _fit(
     owned: bool = False,
     known: list[tuple[FloatArray, FloatArray]] | None = None,
 ) -> scipy.optimize.OptimizeResult:
-    """One Levenberg-Marquardt run over the parameters ``idx``, the others held at ``dk``.
+    """One Levenberg-Marquardt run (a robust ``loss``: trust-region reflective) over the parameters
+    ``idx``, the others held at ``dk`` (tolerances :data:`FIT_TOL`, ``x_scale="jac"``); SciPy's result,
+    its ``x`` the values of ``idx``. Shared by :func:`identify_nonlinear` and the Monte-Carlo draws
+    (:func:`pkmcal.montecarlo.fastfit.nonlinear`).
 
     ``weight`` is the inverse noise standard deviation of each row; ``owned``: the arrays ``jacobian``
     returns may be overwritten; ``known``: at most one ``(point, jacobian(point))`` already evaluated,
@@ -417,9 +422,9 @@ def _fit(
             jac=jac,
             method="lm" if loss == "linear" else "trf",
             x_scale="jac",
-            xtol=1e-12,
-            ftol=1e-12,
-            gtol=1e-12,
+            xtol=FIT_TOL,
+            ftol=FIT_TOL,
+            gtol=FIT_TOL,
             max_nfev=max_evaluations,
             **robust,
         )

@@ -11,10 +11,11 @@ the noise model and the nominal robot, so here:
   ``LINEAR_RANK_TOL``, the ``DEFAULT_MAX_STD`` pruning) on the plan's nominal rows;
 * per draw, the first-order step (:func:`first_order`) is identify's: the same rows and residuals
   (:class:`pkmcal.identification.problem.Problem`, its analytic Jacobian at the nominal robot), the same
-  weighted triangular factor and column-scaled solve on the base;
-* the nonlinear fit (:func:`nonlinear`) is Levenberg-Marquardt on the base from the first-order solution,
-  the others held at zero, with the exact sensitivity at the current geometry and identify's settings
-  (``x_scale="jac"``, tolerances 1e-12).
+  weighted triangular factor and column-scaled solve on the base
+  (:func:`pkmcal.identification.linear.solve_on_columns`);
+* the nonlinear fit (:func:`nonlinear`) is identify's Levenberg-Marquardt run
+  (:func:`pkmcal.identification.nonlinear.fit_free`) on the base from the first-order solution, the
+  others held at zero, with the exact sensitivity at the current geometry.
 
 Departure from ``identify``: it chooses the nonlinear free set again at the solution (numerically
 independent and determined to better than 1 mm / 0.1 deg); here it stays the nominal base. For the rotary
@@ -28,20 +29,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.optimize
 
 from pkmcal.data import Heights, Measurements
 from pkmcal.errors import PkmcalError
-from pkmcal.identification.linear import identify_linear, triangular_factor
+from pkmcal.identification.linear import identify_linear, solve_on_columns, triangular_factor
+from pkmcal.identification.nonlinear import fit_free
 from pkmcal.identification.problem import Problem
 from pkmcal.params import FloatArray
 from pkmcal.robots import as_model
 from pkmcal.robots.base import Robot
 from pkmcal.rotations import rotation_vector
-
-#: Least-squares tolerances of the nonlinear fit (identify's).
-FIT_TOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -150,22 +147,18 @@ def first_order(problem: Problem, spec: FitSpec) -> FloatArray:
     zero = np.zeros(n)
     sig, _, _ = problem.rows()
     Raug = triangular_factor(problem.jacobian(zero), 1.0 / sig, rhs=problem.residual(zero), name="S_G")
-    base = list(spec.base)
-    A = Raug[:, base]
-    cs = np.linalg.norm(A, axis=0)
-    Q, R = np.linalg.qr(A / cs)
-    z = scipy.linalg.solve_triangular(R, Q.T @ Raug[:, n])
     out = np.zeros(n)
-    out[base] = z / cs
+    out[list(spec.base)] = solve_on_columns(Raug, spec.base)[0]
     return out
 
 
 def nonlinear(
     problem: Problem, spec: FitSpec, start: FloatArray, max_evaluations: int | None = None
 ) -> FloatArray:
-    """The exact model fitted on the base by Levenberg-Marquardt (``scipy.optimize.least_squares``,
-    identify's settings: ``x_scale="jac"``, tolerances :data:`FIT_TOL`) from ``start`` (n,), the other
-    errors held at their value in ``start``; errors (n,).
+    """The exact model fitted on the base by Levenberg-Marquardt from ``start`` (n,), the other errors
+    held at their value in ``start``; errors (n,). The run is identify's own
+    (:func:`pkmcal.identification.nonlinear.fit_free`: ``x_scale="jac"``, tolerances 1e-12), on the
+    nominal base instead of a free set chosen again.
 
     (A Gauss-Newton loop with step halving was tried instead: on this machine it was not faster, 0.12-0.44
     s against 0.12-0.20 s at 60 poses, and fell back to this in a third of the fits.)
@@ -176,45 +169,15 @@ def nonlinear(
         When the fit does not converge, or a pose cannot be assembled on the way.
     """
     sig, _, _ = problem.rows()
-    weight = 1.0 / sig
-    neg_weight = -weight[:, None]
-    idx = list(spec.base)
     held = np.asarray(start, dtype=float).copy()
-
-    def full(p: FloatArray) -> FloatArray:
-        v = held.copy()
-        v[idx] = p
-        return v
-
-    def fun(p: FloatArray) -> FloatArray:
-        out: FloatArray = problem.residual(full(p)) * weight
-        return out
-
-    def jac(p: FloatArray) -> FloatArray:
-        sub = problem.jacobian(full(p))[:, idx]
-        sub *= neg_weight
-        return sub
-
-    try:
-        res = scipy.optimize.least_squares(
-            fun,
-            held[idx],
-            jac=jac,
-            method="lm",
-            x_scale="jac",
-            xtol=FIT_TOL,
-            ftol=FIT_TOL,
-            gtol=FIT_TOL,
-            max_nfev=max_evaluations,
-        )
-    except PkmcalError as exc:
-        raise PkmcalError(f"nonlinear identification failed: {exc}") from exc
+    res = fit_free(problem.residual, problem.jacobian, 1.0 / sig, held, list(spec.base), max_evaluations)
     if res.status <= 0:
         raise PkmcalError(
             f"nonlinear identification did not converge: {res.message} (status {res.status}, "
             f"{res.nfev} evaluations)"
         )
-    return full(res.x)
+    held[list(spec.base)] = res.x
+    return held
 
 
 def nonlinear_as_identify(problem: Problem, start: FloatArray) -> FloatArray:
