@@ -41,7 +41,7 @@ from pkmcal.identification.workflow import Validation, identify
 from pkmcal.io.calibration_file import save_calibration
 from pkmcal.predistortion import firmware_targets
 from pkmcal.robots import get_kind, model_of
-from pkmcal.robots.firmware import print_volume_grid
+from pkmcal.robots.linear_delta.firmware.core import print_volume_grid
 from pkmcal.simulation import random_errors, simulate_measurements
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,8 @@ import pytest
 from pkmcal.errors import PkmcalError
 from pkmcal.robots import as_model, get_kind
 from pkmcal.robots.base import Robot
-from pkmcal.robots.firmware import XY_SEEN_WEIGHTS, export_fit, print_volume_grid
+from pkmcal.robots.firmware import XY_SEEN_WEIGHTS, export_fit
+from pkmcal.robots.linear_delta.firmware.core import print_volume_grid
 from pkmcal.studies.linear_delta.printer import printer_robot
 
 KIND = get_kind("linear_delta")

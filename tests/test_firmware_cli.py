@@ -12,7 +12,7 @@ from pkmcal.cli import app
 from pkmcal.io.measurements import read_heights
 from pkmcal.io.robot_file import load_robot
 from pkmcal.robots import get_kind
-from pkmcal.robots.firmware import print_volume_grid
+from pkmcal.robots.linear_delta.firmware.core import print_volume_grid
 from test_firmware_klipper import SETTINGS, STEP, _cfg, _probe_steps, _saved_block
 
 runner = CliRunner()

@@ -10,8 +10,9 @@ from klipper_reference import delta_calibrate, position_from_stable, probe_patte
 from pkmcal.errors import PkmcalError
 from pkmcal.robots import get_kind
 from pkmcal.robots.base import Robot
-from pkmcal.robots.firmware import error_summary, print_volume_grid
+from pkmcal.robots.firmware import error_summary
 from pkmcal.robots.linear_delta.complete import LinearDeltaGeometry
+from pkmcal.robots.linear_delta.firmware.core import print_volume_grid
 from pkmcal.robots.linear_delta.firmware.fit import fit_probe, fit_settings, fit_summary
 from pkmcal.simulation import random_errors
 

@@ -12,8 +12,9 @@ from klipper_reference import abs_endstops, carriages, nozzle_from_carriages, st
 from pkmcal.errors import PkmcalError
 from pkmcal.robots import get_kind
 from pkmcal.robots.base import Robot
-from pkmcal.robots.firmware import ImportOptions, carriage, nozzle, print_volume_grid
+from pkmcal.robots.firmware import ImportOptions
 from pkmcal.robots.linear_delta.complete import LinearDeltaGeometry
+from pkmcal.robots.linear_delta.firmware.core import carriage, nozzle, print_volume_grid
 
 KLIPPER = get_kind("linear_delta").firmware_named("klipper")
 #: A printer's settings, every tower different.

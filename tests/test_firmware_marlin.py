@@ -8,8 +8,9 @@ import pytest
 from pkmcal.errors import PkmcalError
 from pkmcal.robots import model_of
 from pkmcal.robots.base import Robot
-from pkmcal.robots.firmware import ImportOptions, carriage, nozzle
+from pkmcal.robots.firmware import ImportOptions
 from pkmcal.robots.linear_delta.complete import LinearDeltaGeometry
+from pkmcal.robots.linear_delta.firmware.core import carriage, nozzle
 from pkmcal.robots.linear_delta.firmware.fit import print_volume_grid
 from pkmcal.robots.linear_delta.firmware.marlin import FIT_KEYS, SETTING_UNITS, Marlin
 

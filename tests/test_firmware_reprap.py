@@ -12,8 +12,9 @@ from pkmcal.io.probe_points import read_probe_points
 from pkmcal.io.robot_file import load_robot, robot_to_toml
 from pkmcal.robots import model_of
 from pkmcal.robots.base import Robot
-from pkmcal.robots.firmware import ImportOptions, carriage, nozzle
+from pkmcal.robots.firmware import ImportOptions
 from pkmcal.robots.linear_delta.complete import LinearDeltaGeometry
+from pkmcal.robots.linear_delta.firmware.core import carriage, nozzle
 from pkmcal.robots.linear_delta.firmware.fit import print_volume_grid
 from pkmcal.robots.linear_delta.firmware.reprap import FIT_KEYS, SETTING_UNITS, RepRap
 

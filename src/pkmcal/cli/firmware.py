@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Annotated, Any
+from typing import IO, TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import typer
@@ -19,6 +19,9 @@ from rich.table import Table
 from pkmcal.cli import _model, app, console, err_console, write_stdout
 from pkmcal.errors import PkmcalError
 from pkmcal.robots import firmware_kind, get_kind
+
+if TYPE_CHECKING:
+    from pkmcal.robots.firmware import Firmware
 
 import_app = typer.Typer(
     help="Read a printer firmware's configuration (and saved probe data) into a robot file and "
@@ -219,12 +222,10 @@ _mcode_import(
 )
 
 
-def _reaches(model: Any, height: float) -> bool:
-    """Whether the nominal printer puts its nozzle on the whole print volume up to ``height`` (mm), its
-    carriages within the robot file's ``[limits]``."""
-    from pkmcal.robots.firmware import print_volume_grid
-
-    grid = print_volume_grid(model.robot, height=height)
+def _reaches(fw: Firmware, model: Any, height: float) -> bool:
+    """Whether the nominal printer puts its nozzle on the whole print volume of ``fw`` up to ``height``
+    (mm), its carriages within the robot file's ``[limits]``."""
+    grid = fw.print_volume(model.robot, height=height)
     try:
         model.check_joints(model.inverse_joints(grid), grid, "--height")
     except PkmcalError:
@@ -232,13 +233,13 @@ def _reaches(model: Any, height: float) -> bool:
     return True
 
 
-def _check_height(model: Any, height: float) -> None:
+def _check_height(fw: Firmware, model: Any, height: float) -> None:
     """``--height`` within what the printer reaches over its print radius, else an error naming it and the
     highest height it reaches there (found by bisection to 0.1 mm)."""
-    if _reaches(model, height):
+    if _reaches(fw, model, height):
         return
     lo, hi = 0.0, height
-    if not _reaches(model, lo):
+    if not _reaches(fw, model, lo):
         raise PkmcalError(
             f"--height {height:g} mm: the printer cannot reach its print radius "
             f"({model.robot.geometry.print_radius:g} mm) even on the bed, its carriages within the robot "
@@ -246,7 +247,7 @@ def _check_height(model: Any, height: float) -> None:
         )
     while hi - lo > 0.05:
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if _reaches(model, mid) else (lo, mid)
+        lo, hi = (mid, hi) if _reaches(fw, model, mid) else (lo, mid)
     raise PkmcalError(
         f"--height {height:g} mm is out of the printer's reach: over its print radius "
         f"({model.robot.geometry.print_radius:g} mm) the nozzle reaches {lo:.1f} mm above the bed at most, "
@@ -296,7 +297,7 @@ def export_cmd(
         )
     fw = kind.firmware_named(firmware)
     if height is not None:
-        _check_height(kind.model(robot, "complete"), height)
+        _check_height(fw, kind.model(robot, "complete"), height)
     with err_console.status(f"fitting {fw.title}'s settings over the print volume..."):
         result, terms = export_calibration(cal, record, fw, height=height)
     fit = result.fit

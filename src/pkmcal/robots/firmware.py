@@ -1,18 +1,22 @@
 """The contract of a controller firmware (issue 11): its kinematics, its settings, import and export.
 
-A printer's firmware (Klipper, RepRapFirmware, Marlin) runs a kinematic model smaller than pkmcal's: three
-vertical columns and one virtual rod per tower meeting at the nozzle (:class:`FirmwareDelta`). A
-:class:`Firmware` maps its own settings (the values in its config: delta radius, tower angles, rod
-lengths, endstops, ...) onto that core, writes them in its own syntax, reads them from a config file's
-text, and ties its carriage coordinate to pkmcal's joints (:class:`FirmwareReference`).
+A printer's firmware (Klipper, RepRapFirmware, Marlin) runs a kinematic model smaller than pkmcal's (the
+linear Delta's: :class:`~pkmcal.robots.linear_delta.firmware.core.FirmwareDelta`). A :class:`Firmware`
+maps its own settings (the values in its config: delta radius, tower angles, rod lengths, endstops, ...)
+onto that core, writes them in its own syntax, reads them from a config file's text, says where it sends
+the joints for a target and where it believes the tool is (:meth:`Firmware.joints_of`,
+:meth:`Firmware.nozzle_of`), and what its print volume is (:meth:`Firmware.print_volume`). A kind's
+firmware module implements it (its core, its print volume); this module holds what is shared: the export
+fit over the print volume (:func:`export_fit`), its scores (:func:`error_summary`), and the tie between
+the firmware's joint coordinate and pkmcal's (:class:`FirmwareReference`).
 
 The joints: the firmware homes each carriage to its endstop, where its carriage coordinate is
-``homed_i`` (:attr:`FirmwareDelta.homed`, Klipper's "absolute endstop"), and counts steps below it; the
-physical carriage is then at pkmcal's joint ``q_i = q_home_i - steps_i * step_distance_i``. So for a
-firmware carriage coordinate ``s_i``, ``q_i = s_i - homed_i + q_home_i`` (:meth:`Firmware.joints_of`),
-whatever the settings: changing an endstop setting changes ``homed_i`` and so where a target sends the
-carriage, not where a step count puts it. ``q_home`` comes from the robot file's ``[firmware]`` table
-(:meth:`FirmwareReference.of_robot`), written by ``pkmcal import``.
+``homed_i`` (Klipper's "absolute endstop"), and counts steps below it; the physical carriage is then at
+pkmcal's joint ``q_i = q_home_i - steps_i * step_distance_i``. So for a firmware carriage coordinate
+``s_i``, ``q_i = s_i - homed_i + q_home_i`` (:meth:`Firmware.joints_of`), whatever the settings: changing
+an endstop setting changes ``homed_i`` and so where a target sends the carriage, not where a step count
+puts it. ``q_home`` comes from the robot file's ``[firmware]`` table (:meth:`FirmwareReference.of_robot`),
+written by ``pkmcal import``.
 
 This module is shared by the kinds (like :mod:`pkmcal.robots.base`); a kind lists its firmware in its
 :class:`~pkmcal.robots.base.Kind` (``firmware``), and generic code (the CLI, the file readers) reaches them
@@ -37,8 +41,6 @@ from pkmcal.robots.base import Robot, RobotModel
 #: Height of the print volume of the export fit when none is given (mm above the bed): the part of the
 #: volume where most prints are, and where every printer of the kind reaches the whole print disc.
 DEFAULT_HEIGHT_MM = 100.0
-#: Rings of the print disc in :func:`print_volume_grid` by default (127 points per level, 7 levels).
-DEFAULT_RINGS = 6
 #: Internal unit and factor (internal = factor x shown) of each settings unit.
 UNIT_FACTORS: dict[str, tuple[str, float]] = {
     "mm": ("mm", 1.0),
@@ -46,35 +48,6 @@ UNIT_FACTORS: dict[str, tuple[str, float]] = {
     "%": ("1", 0.01),
     "1": ("1", 1.0),
 }
-
-
-@dataclass(frozen=True)
-class FirmwareDelta:
-    """The kinematics every delta firmware runs: vertical columns, virtual rods meeting at the nozzle.
-
-    Carriage ``i`` slides on the vertical line through ``(towers[i, 0], towers[i, 1])``; its carriage
-    coordinate ``s_i`` is the height of the virtual rod's upper end; the nozzle is the lower meeting point
-    of the three virtual rods of lengths ``arms``. Inverse: ``s_i = z + sqrt(arms_i^2 - (x - X_i)^2 -
-    (y - Y_i)^2)``; forward by trilateration. A firmware that corrects a bed tilt (RepRapFirmware's
-    ``M666 A B``) does it in :attr:`tilt`: the firmware moves to ``z + tilt[0] x + tilt[1] y`` for a
-    target at ``z``.
-
-    Attributes
-    ----------
-    towers : ndarray, shape (3, 2)
-        Column positions ``(X_i, Y_i)`` (mm), towers A, B, C.
-    arms : ndarray, shape (3,)
-        Virtual rod (diagonal rod, arm) lengths (mm).
-    homed : ndarray, shape (3,)
-        Carriage coordinate at the endstops (mm): where homing leaves carriage ``i``.
-    tilt : ndarray, shape (2,)
-        Bed-tilt correction ``dz/dx, dz/dy`` (dimensionless), zeros when the firmware has none.
-    """
-
-    towers: FloatArray
-    arms: FloatArray
-    homed: FloatArray
-    tilt: FloatArray = field(default_factory=lambda: np.zeros(2))
 
 
 @dataclass(frozen=True)
@@ -241,10 +214,6 @@ class Firmware(abc.ABC):
     SETTING_BOUNDS: ClassVar[Mapping[str, tuple[float, float]]] = {}
 
     @abc.abstractmethod
-    def delta(self, settings: Mapping[str, Any]) -> FirmwareDelta:
-        """The kinematic core of ``settings`` (raises :class:`PkmcalError` naming a bad key)."""
-
-    @abc.abstractmethod
     def nominal_settings(self, robot: Robot) -> dict[str, Any]:
         """The settings of a perfect printer of ``robot``'s nominal geometry and ``[firmware]`` table."""
 
@@ -263,7 +232,7 @@ class Firmware(abc.ABC):
     ) -> ExportFit:
         """The settings that make this firmware move the identified robot's nozzle closest to its targets
         over the print volume (least squares on a grid); ``model`` is bound to ``robot``; ``grid`` (K, 3)
-        the targets (mm), default :func:`print_volume_grid` of ``robot``; ``weights`` (3,) those of the
+        the targets (mm), default :meth:`print_volume` of ``robot``; ``weights`` (3,) those of the
         x, y and z nozzle error (default equal; see the kind's ``fit_settings``); ``bed`` (3,) an
         identified bed plane ``(height mm, dz/dx, dz/dy)`` the targets are heights above; ``planar_motion``
         leaves a rigid motion of the whole print in the bed plane free (a calibration that saw no position
@@ -309,18 +278,25 @@ class Firmware(abc.ABC):
         without one (:func:`reference_of`)."""
         return reference_of(robot, self)
 
+    @abc.abstractmethod
     def joints_of(self, x: ArrayLike, settings: Mapping[str, Any], robot: Robot) -> FloatArray:
-        """pkmcal joints (N, 3) (mm) this firmware commands for nozzle targets ``x`` (N, 3) (mm)."""
-        core = self.delta(settings)
-        ref = self.reference(robot)
-        return carriage(core, x) - core.homed + ref.q_home
+        """pkmcal joints (N, n_joints) this firmware commands for tool targets ``x`` (N, 3) (mm)."""
 
+    @abc.abstractmethod
     def nozzle_of(self, q: ArrayLike, settings: Mapping[str, Any], robot: Robot) -> FloatArray:
-        """Where this firmware believes the nozzle is (N, 3) (mm) with the carriages at joints ``q``."""
-        core = self.delta(settings)
-        ref = self.reference(robot)
-        qa = np.atleast_2d(np.asarray(q, dtype=float))
-        return nozzle(core, qa - ref.q_home + core.homed)
+        """Where this firmware believes the tool is (N, 3) (mm) with the joints at ``q``."""
+
+    @abc.abstractmethod
+    def print_radius(self, robot: Robot) -> float:
+        """Radius of ``robot``'s print volume (mm): the cylinder the export fits over."""
+
+    @abc.abstractmethod
+    def print_volume(
+        self, robot: Robot, *, height: float | None = None, radius: float | None = None
+    ) -> FloatArray:
+        """Tool targets (K, 3) (mm) filling ``robot``'s print volume from the bed ``z = 0`` to ``height``
+        (default :data:`DEFAULT_HEIGHT_MM`) within ``radius`` (default :meth:`print_radius`), the bed
+        level among them (the flatness of :func:`error_summary` is read on it)."""
 
 
 def reference_of(robot: Robot, firmware: Firmware) -> FirmwareReference:
@@ -380,117 +356,6 @@ def _three(value: object, key: str) -> FloatArray:
     if a.shape != (3,) or not np.all(np.isfinite(a)) or isinstance(value, str):
         raise PkmcalError(f"robot file: {key} must be a list of 3 finite numbers (mm), got {value!r}")
     return a
-
-
-def carriage(core: FirmwareDelta, x: ArrayLike) -> FloatArray:
-    """The firmware's inverse kinematics: carriage coordinates (N, 3) (mm) for nozzle targets ``x`` (N, 3).
-
-    Raises
-    ------
-    PkmcalError
-        For a target out of reach of a tower's arm, naming the target row and the tower.
-    """
-    xa = np.atleast_2d(np.asarray(x, dtype=float))
-    z = xa[:, 2] + core.tilt[0] * xa[:, 0] + core.tilt[1] * xa[:, 1]
-    dx = xa[:, None, 0] - core.towers[:, 0]
-    dy = xa[:, None, 1] - core.towers[:, 1]
-    disc = core.arms**2 - dx**2 - dy**2
-    if np.any(disc <= 0):
-        k, i = (int(m) for m in np.argwhere(disc <= 0)[0])
-        raise PkmcalError(
-            f"target {k + 1} (x = {xa[k].round(6).tolist()} mm) is out of reach of tower {'ABC'[i]}'s arm "
-            f"({core.arms[i]:.6g} mm) in the firmware's kinematics"
-        )
-    out: FloatArray = z[:, None] + np.sqrt(disc)
-    return out
-
-
-def nozzle(core: FirmwareDelta, s: ArrayLike) -> FloatArray:
-    """The firmware's forward kinematics: nozzle (N, 3) (mm) for carriage coordinates ``s`` (N, 3) (mm).
-
-    The lower of the two points at the arm lengths from the three carriages (trilateration), with the
-    bed-tilt correction undone.
-
-    Raises
-    ------
-    PkmcalError
-        For carriages whose arms cannot meet, or meet tangentially, naming the row.
-    """
-    sa = np.atleast_2d(np.asarray(s, dtype=float))
-    n = sa.shape[0]
-    M = np.concatenate([np.broadcast_to(core.towers, (n, 3, 2)), sa[:, :, None]], axis=2)
-    p1, p2, p3 = M[:, 0], M[:, 1], M[:, 2]
-    d12 = p2 - p1
-    d = np.linalg.norm(d12, axis=1)
-    ex = d12 / d[:, None]
-    d13 = p3 - p1
-    i_ = np.einsum("nk,nk->n", ex, d13)
-    ey_raw = d13 - i_[:, None] * ex
-    j = np.linalg.norm(ey_raw, axis=1)
-    if np.any(j <= 1e-9 * core.arms[0]):
-        k = int(np.argmax(j <= 1e-9 * core.arms[0]))
-        raise PkmcalError(f"row {k + 1}: the firmware's carriages are in line, the nozzle is undetermined")
-    ey = ey_raw / j[:, None]
-    ez = np.cross(ex, ey)
-    r1, r2, r3 = core.arms
-    X = (r1**2 - r2**2 + d**2) / (2.0 * d)
-    Y = (r1**2 - r3**2 + i_**2 + j**2) / (2.0 * j) - i_ * X / j
-    Z2 = r1**2 - X**2 - Y**2
-    if np.any(Z2 <= 0):
-        k = int(np.argmax(Z2 <= 0))
-        raise PkmcalError(
-            f"row {k + 1} (carriages at {sa[k].round(6).tolist()} mm): the firmware's arms cannot meet below "
-            "the carriages (out of its workspace)"
-        )
-    sign = np.where(ez[:, 2] > 0, -1.0, 1.0)
-    p = p1 + X[:, None] * ex + Y[:, None] * ey + (sign * np.sqrt(Z2))[:, None] * ez
-    p[:, 2] -= core.tilt[0] * p[:, 0] + core.tilt[1] * p[:, 1]
-    out: FloatArray = p
-    return out
-
-
-def print_volume_grid(
-    robot: Robot, *, height: float | None = None, n: int = DEFAULT_RINGS, radius: float | None = None
-) -> FloatArray:
-    """Nozzle targets filling the print cylinder (mm): radius ``robot.geometry.print_radius`` (or
-    ``radius``), from the bed ``z = 0`` to ``height``.
-
-    Each level is the disc's centre and ``n`` rings at radii ``k / n`` of the print radius with ``6 k``
-    points each (``1 + 3 n (n + 1)`` points); ``n + 1`` levels from ``z = 0`` to ``height`` (one level, the
-    bed, for ``height = 0``). The bed level ``z = 0`` is always there: the flatness of
-    :func:`error_summary` is read on it.
-
-    Parameters
-    ----------
-    robot : Robot
-        A linear Delta (its geometry has ``print_radius``).
-    height : float, optional
-        Top of the volume above the bed (mm), default :data:`DEFAULT_HEIGHT_MM`.
-    n : int
-        Rings per level (>= 1).
-    radius : float, optional
-        Radius of the cylinder (mm, > 0), default the robot's print radius.
-
-    Returns
-    -------
-    ndarray, shape (K, 3)
-    """
-    h = DEFAULT_HEIGHT_MM if height is None else float(height)
-    if not math.isfinite(h) or h < 0:
-        raise PkmcalError(f"the print volume's height must be a finite number >= 0 mm, got {height!r}")
-    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
-        raise PkmcalError(f"the print volume grid needs n >= 1 rings, got {n!r}")
-    radius = float(robot.geometry.print_radius) if radius is None else float(radius)
-    if not (math.isfinite(radius) and radius > 0):
-        raise PkmcalError(f"the print volume's radius must be a finite number > 0 mm, got {radius!r}")
-    disc = [np.zeros((1, 2))]
-    for k in range(1, int(n) + 1):
-        a = 2.0 * np.pi * np.arange(6 * k) / (6 * k) + np.pi / 2.0
-        disc.append((radius * k / n) * np.stack([np.cos(a), np.sin(a)], axis=-1))
-    xy = np.concatenate(disc)
-    levels = np.linspace(0.0, h, int(n) + 1) if h > 0 else np.zeros(1)
-    out: FloatArray = np.concatenate([np.c_[xy, np.full(len(xy), z)] for z in levels])
-    return out
 
 
 @dataclass(frozen=True)
@@ -616,10 +481,10 @@ def export_fit(
 ) -> ExportResult:
     """:meth:`Firmware.fit` over the print volume the printer can reach with the settings it writes.
 
-    The fit runs over :func:`print_volume_grid` of the robot's print radius; where a target at the edge is
-    out of reach (of the firmware's arms with the settings on the way, or of the identified robot), the
-    grid's radius shrinks by :data:`SHRINK_STEP` of the print radius and the fit runs again, down to
-    :data:`MIN_COVERED_FRACTION`. The result says how much of the radius it covered.
+    The fit runs over the firmware's :meth:`~Firmware.print_volume` of the robot's print radius; where a
+    target at the edge is out of reach (of the firmware's arms with the settings on the way, or of the
+    identified robot), the grid's radius shrinks by :data:`SHRINK_STEP` of the print radius and the fit
+    runs again, down to :data:`MIN_COVERED_FRACTION`. The result says how much of the radius it covered.
 
     Parameters
     ----------
@@ -639,12 +504,12 @@ def export_fit(
         message, and the radius tried last).
     """
     h = DEFAULT_HEIGHT_MM if height is None else float(height)
-    full = float(robot.geometry.print_radius)
+    full = firmware.print_radius(robot)
     first: PkmcalError | None = None
     steps = round((1.0 - MIN_COVERED_FRACTION) / SHRINK_STEP)
     for k in range(steps + 1):
         radius = full * (1.0 - k * SHRINK_STEP)
-        grid = print_volume_grid(robot, height=h, radius=radius)
+        grid = firmware.print_volume(robot, height=h, radius=radius)
         try:
             fit = firmware.fit(
                 model,

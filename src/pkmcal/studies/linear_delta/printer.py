@@ -41,8 +41,9 @@ from pkmcal.identification.workflow import Validation, identify
 from pkmcal.params import FloatArray
 from pkmcal.robots import as_model, get_kind
 from pkmcal.robots.base import Robot
-from pkmcal.robots.firmware import Firmware, error_summary, print_volume_grid
+from pkmcal.robots.firmware import Firmware, error_summary
 from pkmcal.robots.linear_delta.complete import LinearDeltaGeometry
+from pkmcal.robots.linear_delta.firmware.core import print_volume_grid
 from pkmcal.robots.linear_delta.firmware.fit import fit_probe
 from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
 

@@ -49,7 +49,8 @@ from pkmcal.identification.firmware_export import export_calibration
 from pkmcal.identification.workflow import Validation, identify
 from pkmcal.params import FloatArray
 from pkmcal.robots import as_model, get_kind
-from pkmcal.robots.firmware import Firmware, print_volume_grid
+from pkmcal.robots.firmware import Firmware
+from pkmcal.robots.linear_delta.firmware.core import print_volume_grid
 from pkmcal.robots.linear_delta.firmware.fit import fit_probe
 from pkmcal.studies.linear_delta.printer import (
     PrinterData,

@@ -15,8 +15,9 @@ import numpy as np
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray
 from pkmcal.robots.base import Robot
-from pkmcal.robots.firmware import ExportFit, Firmware, FirmwareDelta, ImportOptions
+from pkmcal.robots.firmware import ExportFit, Firmware, ImportOptions
 from pkmcal.robots.linear_delta.complete import LinearDeltaGeometry
+from pkmcal.robots.linear_delta.firmware.core import DeltaFirmware, FirmwareDelta
 from pkmcal.robots.linear_delta.firmware.fit import UNIT_FACTORS
 
 #: Decimals of the values :meth:`Firmware.format` writes (mm, deg, %): 1e-5 mm is below what the
@@ -194,7 +195,7 @@ def imported_robot(
 
 
 def probe_joints(
-    firmware: Firmware,
+    firmware: DeltaFirmware,
     settings: Mapping[str, float],
     robot: Robot,
     probe_points: FloatArray,

@@ -28,15 +28,14 @@ from pkmcal.params import FloatArray, ParameterLayout, as_points
 from pkmcal.robots.base import Robot, RobotModel
 from pkmcal.robots.firmware import (
     DEFAULT_HEIGHT_MM,
-    DEFAULT_RINGS,
     HEIGHTS_ONLY_WEIGHTS,
     UNIT_FACTORS,
     ErrorSummary,
     ExportFit,
     Firmware,
     error_summary,
-    print_volume_grid,
 )
+from pkmcal.robots.linear_delta.firmware.core import DEFAULT_RINGS, print_volume_grid
 
 __all__ = [
     "DEFAULT_HEIGHT_MM",

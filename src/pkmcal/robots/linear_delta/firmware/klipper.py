@@ -29,15 +29,9 @@ from numpy.typing import ArrayLike
 from pkmcal.errors import PkmcalError, shown
 from pkmcal.params import FloatArray
 from pkmcal.robots.base import Robot, RobotModel
-from pkmcal.robots.firmware import (
-    ExportFit,
-    Firmware,
-    FirmwareDelta,
-    FirmwareImport,
-    ImportOptions,
-    nozzle,
-)
+from pkmcal.robots.firmware import ExportFit, FirmwareImport, ImportOptions
 from pkmcal.robots.linear_delta.complete import LinearDeltaGeometry
+from pkmcal.robots.linear_delta.firmware.core import DeltaFirmware, FirmwareDelta, nozzle
 from pkmcal.robots.linear_delta.firmware.fit import fit_settings
 from pkmcal.robots.linear_delta.firmware.klipper_config import KlipperConfig, parse_config
 
@@ -70,7 +64,7 @@ class StepperConfig:
     step_distance: float  #: mm per (micro)step
 
 
-class Klipper(Firmware):
+class Klipper(DeltaFirmware):
     """Klipper's linear-delta kinematics (module docstring)."""
 
     name: ClassVar[str] = "klipper"

@@ -34,8 +34,9 @@ from numpy.typing import ArrayLike
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray
 from pkmcal.robots.base import Robot, RobotModel
-from pkmcal.robots.firmware import ExportFit, Firmware, FirmwareDelta, FirmwareImport, ImportOptions
+from pkmcal.robots.firmware import ExportFit, FirmwareImport, ImportOptions
 from pkmcal.robots.linear_delta.firmware import common
+from pkmcal.robots.linear_delta.firmware.core import DeltaFirmware, FirmwareDelta
 from pkmcal.robots.linear_delta.firmware.fit import fit_settings
 from pkmcal.robots.linear_delta.firmware.mcodes import first_line_of, mcode_lines
 
@@ -90,7 +91,7 @@ _ENDSTOPS = ("endstop_a", "endstop_b", "endstop_c")
 _REQUIRED = {"H": "the delta height", "L": "the diagonal rod", "R": "the delta radius"}
 
 
-class Marlin(Firmware):
+class Marlin(DeltaFirmware):
     """Marlin 2.x delta kinematics (module docstring)."""
 
     name = "marlin"

@@ -28,8 +28,9 @@ from numpy.typing import ArrayLike
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray
 from pkmcal.robots.base import Robot, RobotModel
-from pkmcal.robots.firmware import ExportFit, Firmware, FirmwareDelta, FirmwareImport, ImportOptions
+from pkmcal.robots.firmware import ExportFit, FirmwareImport, ImportOptions
 from pkmcal.robots.linear_delta.firmware import common
+from pkmcal.robots.linear_delta.firmware.core import DeltaFirmware, FirmwareDelta
 from pkmcal.robots.linear_delta.firmware.fit import fit_settings
 from pkmcal.robots.linear_delta.firmware.mcodes import mcode_lines
 
@@ -84,7 +85,7 @@ _ANGLES = ("angle_a", "angle_b", "angle_c")
 _REQUIRED = {"L": "the diagonal rod length", "R": "the delta radius", "H": "the homed height"}
 
 
-class RepRap(Firmware):
+class RepRap(DeltaFirmware):
     """RepRapFirmware (Duet) linear delta kinematics (module docstring)."""
 
     name = "reprap"
