@@ -16,6 +16,7 @@ from pkmcal.cli import STRICT_EXIT, app
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.calibration import calibration_from_dict
 from pkmcal.io.calibration_file import read_calibration, write_calibration
+from pkmcal.io.plan_file import plan_from_dict, plan_to_dict, read_plan
 from pkmcal.planning.compare import JOINT_TOLERANCE, WORSE_BY, compare_with_plan
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -136,47 +137,52 @@ def _codes(warnings):
     return [w.code for w in warnings]
 
 
+def _compare(cal, meas, data, source):
+    """compare_with_plan on a plan summary given as its parsed JSON (read by the file's reader)."""
+    return compare_with_plan(cal, meas, plan_from_dict(data, source), source)
+
+
 def test_warnings_when_the_data_are_not_the_plans(calibration):
     cal, meas, plan = calibration
-    comp, warns = compare_with_plan(cal, meas, plan, "plan.json")
+    comp, warns = _compare(cal, meas, plan, "plan.json")
     assert not warns and comp.poses_match and comp.ratio == pytest.approx(1.0, abs=0.1)
     # One planned pose moved by twice the tolerance: not the plan's poses.
     moved = copy.deepcopy(plan)
     moved["joints"][3][1] += 2 * JOINT_TOLERANCE
-    comp, warns = compare_with_plan(cal, meas, moved, "plan.json")
+    comp, warns = _compare(cal, meas, moved, "plan.json")
     assert _codes(warns) == ["plan-poses-differ"] and comp.poses_match is False
     assert comp.joint_mismatch == pytest.approx(2 * JOINT_TOLERANCE, rel=1e-6)
     assert "measured pose 4 is not a planned one" in warns[0].message
     # Within the tolerance, and in another order: the same poses.
     near = copy.deepcopy(plan)
     near["joints"] = [[v + 0.4 * JOINT_TOLERANCE / np.sqrt(3) for v in row] for row in plan["joints"][::-1]]
-    assert compare_with_plan(cal, meas, near, "plan.json")[1] == []
+    assert _compare(cal, meas, near, "plan.json")[1] == []
     # One more planned pose than measured.
     more = copy.deepcopy(plan)
     more["poses"] += 1
     more["joints"].append([-10.0, -10.0, -10.0])
-    comp, warns = compare_with_plan(cal, meas, more, "plan.json")
+    comp, warns = _compare(cal, meas, more, "plan.json")
     assert (
         _codes(warns) == ["plan-poses-differ"]
         and "12 poses measured, the plan plan.json has 13" in warns[0].message
     )
     # A plan file without joints: the count only.
     nojoints = {k: v for k, v in plan.items() if k not in ("joints", "included_joints")}
-    comp, warns = compare_with_plan(cal, meas, nojoints, "plan.json")
+    comp, warns = _compare(cal, meas, nojoints, "plan.json")
     assert warns == [] and comp.poses_match is None
     # Another kind of measurement.
     positions = copy.deepcopy(plan)
     positions["measure"] = "positions"
-    assert _codes(compare_with_plan(cal, meas, positions, "plan.json")[1]) == ["plan-measure-differs"]
+    assert _codes(_compare(cal, meas, positions, "plan.json")[1]) == ["plan-measure-differs"]
 
 
 def test_warning_when_the_accuracy_is_worse_than_planned(calibration):
     cal, meas, plan = calibration
-    achieved = compare_with_plan(cal, meas, plan, "p")[0].achieved_tcp_rms_mm
+    achieved = _compare(cal, meas, plan, "p")[0].achieved_tcp_rms_mm
     for factor, warned in ((0.95 * WORSE_BY, False), (1.05 * WORSE_BY, True)):
         better = copy.deepcopy(plan)
         better["predicted"]["per_tool"][0]["rms_mm"] = achieved / factor
-        comp, warns = compare_with_plan(cal, meas, better, "p")
+        comp, warns = _compare(cal, meas, better, "p")
         assert comp.ratio == pytest.approx(factor)
         assert (_codes(warns) == ["plan-accuracy-worse"]) is warned, factor
 
@@ -186,11 +192,11 @@ def test_bad_plan_files(calibration, planned, tmp_path):
     broken = copy.deepcopy(plan)
     del broken["predicted"]["tcp_rms_mm"]
     with pytest.raises(PkmcalError, match=r"p\.json: missing key predicted\.tcp_rms_mm"):
-        compare_with_plan(cal, meas, broken, "p.json")
+        _compare(cal, meas, broken, "p.json")
     wrong = copy.deepcopy(plan)
     wrong["joints"] = [[1.0, 2.0]] * 12
     with pytest.raises(PkmcalError, match="rows of 3 numbers"):
-        compare_with_plan(cal, meas, wrong, "p.json")
+        _compare(cal, meas, wrong, "p.json")
     text = tmp_path / "p.json"
     text.write_text("{not json")
     res = CliRunner().invoke(
@@ -223,3 +229,44 @@ def test_strict_counts_the_plan_warnings(calibration, planned, tmp_path):
     )  # fmt: skip
     assert res.exit_code == STRICT_EXIT, res.output
     assert "plan-poses-differ" in res.output and not out.exists()
+
+
+def test_plan_summary_reads_and_writes_back(calibration, planned):
+    # The one reader and writer of plan.json: what plan writes reads back to the same JSON.
+    _, _, plan = calibration
+    summary = read_plan(planned["dir"] / "plan.json")
+    assert plan_to_dict(summary) == plan
+    assert json.dumps(plan_to_dict(summary)) == json.dumps(plan)
+    assert summary.all_poses == plan["poses"] + plan["included"]
+    assert summary.joints is not None and summary.joints.shape == (plan["poses"], 3)
+    assert summary.predicted.per_tool[0].rms_mm == plan["predicted"]["per_tool"][0]["rms_mm"]
+    # A summary of an earlier version, with the required keys only, reads with the rest absent.
+    keep = ("measure", "poses", "sigma", "predicted")
+    old = plan_from_dict({k: v for k, v in plan.items() if k in keep}, "old.json")
+    assert old.joints is None and old.included == 0 and old.how_many == () and old.kind is None
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d.update(poses="twelve"), r"^p\.json: poses must be a finite number, got 'twelve'$"),
+        (lambda d: d.update(poses=2.5), r"^p\.json: poses must be a whole number >= 0, got 2\.5$"),
+        (lambda d: d["sigma"].pop("deg"), r"^p\.json: missing key sigma\.deg \(is it the summary"),
+        (lambda d: d["predicted"].update(per_tool=[]), r"predicted\.per_tool must be a non-empty list"),
+        (
+            lambda d: d["predicted"]["per_tool"][0].pop("max_mm"),
+            r"missing key predicted\.per_tool\.0\.max_mm",
+        ),
+        (lambda d: d.update(joints=[[1.0, 2.0, 3.0], [1.0]]), r"^p\.json: joints must be rows of numbers"),
+        (lambda d: d.update(joints=[[1.0, float("nan"), 3.0]]), r"^p\.json: joints must be finite numbers$"),
+        (lambda d: d.update(base="x"), r"^p\.json: base must be a list of texts, got 'x'$"),
+        (lambda d: d.update(how_many=[{"poses": -1}]), r"how_many\.0\.poses must be a whole number >= 0"),
+        (lambda d: d.update(measure=None), r"^p\.json: missing key measure"),
+    ],
+)
+def test_bad_plan_summaries_name_the_key(calibration, edit, message):
+    _, _, plan = calibration
+    bad = copy.deepcopy(plan)
+    edit(bad)
+    with pytest.raises(PkmcalError, match=message):
+        plan_from_dict(bad, "p.json")

@@ -204,14 +204,9 @@ def identify_cmd(
     validation = workflow.Validation.parse(validate)
     plan_data = None
     if plan is not None:  # read before the identification: a bad file fails at once
-        import json
+        from pkmcal.io.plan_file import read_plan
 
-        try:
-            plan_data = json.loads(plan.read_text(encoding="utf-8-sig"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise PkmcalError(f"--plan {plan}: not a readable JSON plan summary ({exc})") from None
-        if not isinstance(plan_data, dict) or "predicted" not in plan_data:
-            raise PkmcalError(f"--plan {plan}: not a plan summary (pkmcal plan's .json: no key 'predicted')")
+        plan_data = read_plan(plan)
     fixed = _parse_assignments(_names(fix), "--fix", with_std=False)
     priors = _parse_assignments(_names(prior), "--prior", with_std=True)
     subset = _names(only) or None

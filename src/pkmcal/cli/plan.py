@@ -194,9 +194,11 @@ def plan_cmd(
     will give (predicted TCP RMS and max over the working region and tools)."""
     from pkmcal.io.files import check_paths, output_batch, write_json
     from pkmcal.io.measurements import read_heights, read_measurements, write_joints
+    from pkmcal.io.plan_file import plan_to_dict
     from pkmcal.io.robot_file import load_robot
     from pkmcal.planning import Measured, accuracy_curve, how_many, plan_poses, prepare
     from pkmcal.planning.criteria import DEFAULT_ERROR_SIZES
+    from pkmcal.planning.summary import HowManyRow, PlanPrediction, PlanSummary, ToolPrediction
 
     summary = out.with_suffix(".json")
     if summary == out:
@@ -305,22 +307,24 @@ def plan_cmd(
     q = plan.quality
     unit = bound.joints.display_units[0]
     all_tools = [list(map(float, t)) for t in problem.region.tools]
-    record: dict[str, Any] = {
-        "robot": str(robot),
-        "kind": nominal.kind,
-        "model": bound.model,
-        "measure": measure,
-        "plate_targets": list(names),
-        "surface_mm": surface_mm if measure == "heights" else None,
-        "tools_mm": all_tools,
-        "sigma": {"mm": sigma_mm, "deg": sigma_deg},
-        "criterion": criterion,
-        "candidates": int(problem.q.shape[0]),
-        "region_poses": region_poses,
-        "seed": seed,
-        "from_calibration": None if from_calibration is None else str(from_calibration),
-        "target_mm": target_mm,
-        "line_of_sight": None
+    scale = bound.joints.display_scale()
+    summary_record = PlanSummary(
+        robot=str(robot),
+        kind=nominal.kind,
+        model=bound.model,
+        measure=measure,
+        plate_targets=tuple(names),
+        surface_mm=surface_mm if measure == "heights" else None,
+        tools_mm=tuple(tuple(t) for t in all_tools),
+        sigma_mm=sigma_mm,
+        sigma_deg=sigma_deg,
+        criterion=criterion,
+        candidates=int(problem.q.shape[0]),
+        region_poses=region_poses,
+        seed=seed,
+        from_calibration=None if from_calibration is None else str(from_calibration),
+        target_mm=target_mm,
+        line_of_sight=None
         if sight is None
         else {
             "tracker_mm": [float(v) for v in sight.tracker_mm],
@@ -330,52 +334,53 @@ def plan_cmd(
             "removed": problem.removed_by_line_of_sight,
             "kept": int(problem.q.shape[0]),
         },
-        "poses": int(plan.q.shape[0]),
-        "included": int(problem.included_q.shape[0]),
-        "joint_units": list(bound.joints.display_units),
-        "joints": (plan.q * bound.joints.display_scale()).tolist(),
-        "included_joints": (problem.included_q * bound.joints.display_scale()).tolist(),
-        "rank": q.rank,
-        "n_base": q.n_base,
-        "base": list(problem.basis.base_names),
-        "rows_per_pose": problem.rows_per_pose,
-        "min_poses_full_rank": problem.min_poses,
-        "greedy_full_rank_poses": plan.n_full_rank_greedy,
-        "predicted": {
-            "tcp_rms_mm": q.tcp_rms_mm,
-            "tcp_max_mm": q.tcp_max_mm,
-            "per_tool": [
-                {"tool_mm": t, "rms_mm": r, "max_mm": m, "unseen_rms_mm": u}
+        poses=int(plan.q.shape[0]),
+        included=int(problem.included_q.shape[0]),
+        joint_units=tuple(bound.joints.display_units),
+        joints=plan.q * scale,
+        included_joints=problem.included_q * scale,
+        rank=q.rank,
+        n_base=q.n_base,
+        base=tuple(problem.basis.base_names),
+        rows_per_pose=problem.rows_per_pose,
+        min_poses_full_rank=problem.min_poses,
+        greedy_full_rank_poses=plan.n_full_rank_greedy,
+        predicted=PlanPrediction(
+            tcp_rms_mm=q.tcp_rms_mm,
+            tcp_max_mm=q.tcp_max_mm,
+            per_tool=tuple(
+                ToolPrediction(tool_mm=tuple(t), rms_mm=r, max_mm=m, unseen_rms_mm=u)
                 for t, r, m, u in zip(
                     all_tools, q.per_tool_rms_mm, q.per_tool_max_mm, q.unseen_rms_mm, strict=True
                 )
-            ],
-            "unseen_error_sizes": dict(DEFAULT_ERROR_SIZES),
-        },
-        "observability": {"o1": q.o1, "o2": q.o2, "o3": q.o3, "o4": q.o4, "log_det": q.log_det},
-        "efficiency": {
+            ),
+            unseen_error_sizes=dict(DEFAULT_ERROR_SIZES),
+        ),
+        observability={"o1": q.o1, "o2": q.o2, "o3": q.o3, "o4": q.o4, "log_det": q.log_det},
+        efficiency={
             "d_at_least": plan.d_efficiency,
             "tcp_at_least": plan.tcp_efficiency,
             "d_bound_iterations": None if plan.d_bound is None else plan.d_bound.iterations,
             "tcp_bound_iterations": None if plan.tcp_bound is None else plan.tcp_bound.iterations,
             "tcp_bound_rms_mm": None if plan.tcp_bound is None else math.sqrt(max(plan.tcp_bound.bound, 0.0)),
         },
-        "path": {
+        path={
             "unit": unit,
             "selection_order": plan.path_selection,
             "measuring_order": plan.path_measuring,
             "shorter_by": 1.0 - plan.path_measuring / plan.path_selection if plan.path_selection > 0 else 0.0,
         },
-        "how_many": [
-            {
-                "poses": k + problem.included_q.shape[0],
-                "tcp_rms_mm": _finite_or_none(c.tcp_rms_mm),
-                "tcp_max_mm": _finite_or_none(c.tcp_max_mm),
-            }
+        how_many=tuple(
+            HowManyRow(
+                poses=k + problem.included_q.shape[0],
+                tcp_rms_mm=_finite_or_none(c.tcp_rms_mm),
+                tcp_max_mm=_finite_or_none(c.tcp_max_mm),
+            )
             for k, c in curve
-        ],
-        **_command_record(),
-    }
+        ),
+        provenance=_command_record(),
+    )
+    record = plan_to_dict(summary_record)
     with output_batch() as batch:
         write_joints(batch.stage(out), plan.q, bound.joints)
         write_json(batch.stage(summary), record)

@@ -6,15 +6,14 @@ calibration's covariance predicts the same quantity at the poses measured
 two side by side (:class:`pkmcal.identification.result.PlanComparison`) and says, as
 :class:`~pkmcal.identification.result.CalibrationWarning`\\ s, when the measurements are not the plan's (other
 poses, another count, another kind of measurement) or when the calibration predicts an accuracy more than
-:data:`WORSE_BY` times worse than the plan's. Pure: the plan summary is given as its parsed JSON.
+:data:`WORSE_BY` times worse than the plan's. Pure: the plan summary is given as its record
+(:class:`pkmcal.planning.summary.PlanSummary`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 
@@ -23,6 +22,7 @@ from pkmcal.errors import PkmcalError
 from pkmcal.identification.calibration import Calibration, calibration_workspace_error
 from pkmcal.identification.result import CalibrationRecord, CalibrationWarning, PlanComparison
 from pkmcal.params import FloatArray
+from pkmcal.planning.summary import PlanSummary
 
 #: Largest distance (joints' display units, deg or mm, Euclidean over the joints) between a measured pose
 #: and the planned one it stands for: the plan CSV carries 17 significant digits and a robot reports its
@@ -32,35 +32,16 @@ JOINT_TOLERANCE = 0.05
 WORSE_BY = 1.5
 
 
-def _number(plan: Mapping[str, Any], source: str, *keys: str | int) -> float:
-    v: Any = plan
-    for k in keys:
-        try:
-            v = v[k]
-        except (KeyError, IndexError, TypeError):
-            raise PkmcalError(
-                f"{source}: missing key {'.'.join(map(str, keys))} (is it the summary pkmcal plan writes?)"
-            ) from None
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise PkmcalError(f"{source}: {'.'.join(map(str, keys))} must be a finite number, got {v!r}")
-    return float(v)
-
-
-def _planned_joints(plan: Mapping[str, Any], source: str, n_joints: int) -> FloatArray | None:
+def _planned_joints(plan: PlanSummary, source: str, n_joints: int) -> FloatArray | None:
     """The planned joints (display units) with the included ones, shape (P, n_q), or ``None`` when the
     summary holds none (written before they were recorded)."""
-    if "joints" not in plan:
+    if plan.joints is None:
         return None
-    rows = [*plan.get("included_joints", []), *plan["joints"]]
-    try:
-        q = np.array(rows, dtype=float).reshape(len(rows), n_joints)
-    except (TypeError, ValueError):
-        raise PkmcalError(
-            f"{source}: joints must be rows of {n_joints} numbers (the robot's joints)"
-        ) from None
-    if not np.all(np.isfinite(q)):
-        raise PkmcalError(f"{source}: joints must be finite numbers")
-    return q
+    blocks = [b for b in (plan.included_joints, plan.joints) if b is not None and b.size]
+    for b in blocks:
+        if b.shape[1] != n_joints:
+            raise PkmcalError(f"{source}: joints must be rows of {n_joints} numbers (the robot's joints)")
+    return np.concatenate(blocks) if blocks else np.zeros((0, n_joints))
 
 
 def _measured_kind(rec: CalibrationRecord) -> str:
@@ -98,7 +79,7 @@ def _largest_mismatch(
 def compare_with_plan(
     calibration: Calibration,
     measurements: Measurements,
-    plan: Mapping[str, Any],
+    plan: PlanSummary,
     source: str,
 ) -> tuple[PlanComparison, list[CalibrationWarning]]:
     """The plan's prediction beside the calibration's, and the warnings.
@@ -109,10 +90,9 @@ def compare_with_plan(
         The identified robot, with its record (``pkmcal identify``).
     measurements : Measurements
         What it was identified from: the poses (heights for a plan of heights) are compared with the plan's.
-    plan : mapping
-        The plan summary (``plan.json`` parsed): ``measure``, ``poses``, ``included``, ``sigma``,
-        ``predicted`` (``tcp_rms_mm``, ``tcp_max_mm``, ``per_tool``), and ``joints`` (display units) when
-        written by a version that records them.
+    plan : PlanSummary
+        The plan summary (``plan.json`` read by :func:`pkmcal.io.plan_file.read_plan`); its joints are
+        compared when it holds them (a version before they were recorded holds none).
     source : str
         The plan file, for messages.
 
@@ -126,19 +106,13 @@ def compare_with_plan(
     Raises
     ------
     PkmcalError
-        Naming ``source`` and the key, for a summary that is not a plan's or is of another robot's joints.
+        Naming ``source``, for a summary of another robot's joints.
     """
     rec = calibration.record
     if rec is None:
         raise PkmcalError("compare_with_plan needs the calibration's record (identify makes it)")
-    if not isinstance(plan, Mapping):
-        raise PkmcalError(f"{source}: expected a JSON object (pkmcal plan's summary)")
-    measure = plan.get("measure")
-    if not isinstance(measure, str):
-        raise PkmcalError(f"{source}: missing key measure (is it the summary pkmcal plan writes?)")
-    poses = int(
-        _number(plan, source, "poses") + (_number(plan, source, "included") if "included" in plan else 0)
-    )
+    measure = plan.measure
+    poses = plan.all_poses
     joints = calibration.robot_model.joints
     unit = joints.display_units[0] if len(set(joints.display_units)) == 1 else "display units"
     planned = _planned_joints(plan, source, joints.size)
@@ -169,7 +143,7 @@ def compare_with_plan(
             )
         )
     if planned is not None:
-        n_included = len(plan.get("included_joints", []))
+        n_included = 0 if plan.included_joints is None else int(plan.included_joints.shape[0])
         mismatch, which = _largest_mismatch(planned, shown, tuple(labels), n_included)
         if match is None:
             match = mismatch <= JOINT_TOLERANCE
@@ -186,12 +160,12 @@ def compare_with_plan(
         file=source,
         measure=measure,
         poses=poses,
-        sigma_mm=_number(plan, source, "sigma", "mm"),
-        sigma_deg=_number(plan, source, "sigma", "deg"),
-        predicted_tcp_rms_mm=_number(plan, source, "predicted", "tcp_rms_mm"),
-        predicted_tcp_max_mm=_number(plan, source, "predicted", "tcp_max_mm"),
-        predicted_tool_rms_mm=_number(plan, source, "predicted", "per_tool", 0, "rms_mm"),
-        predicted_tool_max_mm=_number(plan, source, "predicted", "per_tool", 0, "max_mm"),
+        sigma_mm=plan.sigma_mm,
+        sigma_deg=plan.sigma_deg,
+        predicted_tcp_rms_mm=plan.predicted.tcp_rms_mm,
+        predicted_tcp_max_mm=plan.predicted.tcp_max_mm,
+        predicted_tool_rms_mm=plan.predicted.per_tool[0].rms_mm,
+        predicted_tool_max_mm=plan.predicted.per_tool[0].max_mm,
         achieved_tcp_rms_mm=None,
         achieved_tcp_max_mm=None,
         poses_match=match,
