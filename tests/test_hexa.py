@@ -35,6 +35,18 @@ def test_the_example_file_is_the_built_in_hexa() -> None:
     np.testing.assert_allclose(robot.joint_limits, built_in.joint_limits, atol=1e-12)
 
 
+def test_its_targets_are_full_poses() -> None:
+    """The HEXA's operational layout: a target gives the whole pose, angles in degrees in the files."""
+    model = get_kind("hexa").model(default_robot())
+    assert model.operational.names == ("x", "y", "z", "rx", "ry", "rz")
+    assert model.operational.display_units == ("mm", "mm", "mm", "deg", "deg", "deg")
+
+
+def test_its_study_is_registered() -> None:
+    study = get_kind("hexa").study
+    assert study is not None and study.command == "hexa" and study.module == "pkmcal.studies.hexa"
+
+
 def test_the_geometry_reads_as_the_issue_fixes_it() -> None:
     """Axes normalised, arms made orthogonal to them, one length for six; errors name the key."""
     read = get_kind("hexa").read_geometry

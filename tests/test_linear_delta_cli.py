@@ -391,18 +391,6 @@ def test_a_target_beyond_the_carriage_limits_names_the_row_in_mm(
     assert not (tmp_path / "j.csv").exists()
 
 
-def test_cli_defaults_of_reproduce_linear_delta_are_the_studys() -> None:
-    import inspect
-
-    from pkmcal.cli import reproduce_linear_delta
-    from pkmcal.studies.linear_delta import LinearDeltaStudyConfig
-
-    cfg = LinearDeltaStudyConfig()
-    for name, p in inspect.signature(reproduce_linear_delta).parameters.items():
-        if hasattr(cfg, name):
-            assert p.default == getattr(cfg, name), name
-
-
 def test_reproduce_linear_delta_writes_the_studys_figures_and_summary(tmp_path: Path) -> None:
     out = tmp_path / "study"
     proc = pkmcal("reproduce", "linear-delta", "--out", out, "--seed", "2", "--poses", "50")

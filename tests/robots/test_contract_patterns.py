@@ -120,9 +120,6 @@ def test_the_target_files_follow_the_operational_layout(tmp_path: Path) -> None:
     for name in ("delta", "linear_delta"):
         kind = get_kind(name)
         assert kind.model(kind.default_robot()).operational == TARGET_LAYOUT
-    hexa = get_kind("hexa").model(get_kind("hexa").default_robot())
-    assert hexa.operational.names == ("x", "y", "z", "rx", "ry", "rz")
-    assert hexa.operational.display_units == ("mm", "mm", "mm", "deg", "deg", "deg")
     turn = ParameterLayout(names=("x", "y", "z", "rz"), units=("mm", "mm", "mm", "rad"))
     x = np.array([[1.0, 2.0, -300.0, np.radians(30.0)], [0.5, -1.0, -310.0, np.radians(-5.0)]])
     path = tmp_path / "targets.csv"

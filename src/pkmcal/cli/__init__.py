@@ -356,7 +356,7 @@ def write_stdout(data: bytes | str) -> None:
 from pkmcal.cli import simulate as _simulate  # noqa: E402, F401  (simulate)
 from pkmcal.cli import identify as _identify  # noqa: E402, F401  (identify, report)
 from pkmcal.cli import compensate as _compensate  # noqa: E402, F401  (compensate)
-from pkmcal.cli import reproduce as _reproduce  # noqa: E402, F401  (reproduce planar, delta, linear-delta)
+from pkmcal.cli import reproduce as _reproduce  # noqa: E402, F401  (reproduce planar, each kind's study)
 from pkmcal.cli import firmware as _firmware  # noqa: E402, F401  (import, export)
 from pkmcal.cli import gcode as _gcode  # noqa: E402, F401  (filter-gcode)
 from pkmcal.cli import plan as _plan  # noqa: E402, F401  (plan)
@@ -364,7 +364,6 @@ from pkmcal.cli import printer as _printer  # noqa: E402, F401  (reproduce print
 from pkmcal.cli import study as _study  # noqa: E402, F401  (study montecarlo)
 
 # isort: on
-from pkmcal.cli.reproduce import reproduce_linear_delta as reproduce_linear_delta  # noqa: E402
 
 # (end of the submodule imports)
 

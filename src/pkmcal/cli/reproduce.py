@@ -1,9 +1,13 @@
-"""``pkmcal reproduce planar | delta | hexa | linear-delta``: the paper's studies (``reproduce printer`` is in
+"""``pkmcal reproduce planar`` and each registered kind's study (``delta``, ``linear-delta``, ``hexa``: the
+registry's :attr:`~pkmcal.robots.base.Kind.study`): the paper's studies (``reproduce printer`` is in
 :mod:`pkmcal.cli.printer`)."""
 
 from __future__ import annotations
 
 import csv
+import importlib
+import inspect
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Annotated, Any
 
@@ -13,6 +17,8 @@ from rich.markup import escape
 from rich.table import Table
 
 from pkmcal.cli import FIG7_NOISE, FIG7_STEP_DEG, console, reproduce_app
+from pkmcal.robots import get_kind, kinds
+from pkmcal.robots.base import StudySpec
 
 
 @reproduce_app.command("planar")
@@ -149,103 +155,39 @@ def _write_study(
     return figures
 
 
-@reproduce_app.command("delta")
-def reproduce_delta(
-    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/delta"),
-    seed: Annotated[int, typer.Option(help="Seed of errors, poses and noise.")] = 0,
-    poses: Annotated[int, typer.Option(help="Identification poses.")] = 60,
-    noise_mm: Annotated[float, typer.Option(help="Position noise, std per axis (mm).")] = 0.01,
-    noise_deg: Annotated[float, typer.Option(help="Orientation noise, std per axis (deg).")] = 0.002,
-    errors_mm: Annotated[float, typer.Option(help="Std of the length and position errors (mm).")] = 0.3,
-    errors_deg: Annotated[float, typer.Option(help="Std of the actuator rotation errors (deg).")] = 0.03,
-) -> None:
-    """The paper's comparison on the Delta: no, classical and improved calibration at several tools."""
-    from pkmcal.studies.rotary_delta import DeltaStudyConfig, run_delta_study, study_summary
+def _study_command(spec: StudySpec) -> Callable[..., None]:
+    """The command ``pkmcal reproduce <spec.command>`` of a kind's study (:attr:`Kind.study`): ``--out`` and
+    the study's options; the study module is imported when the command runs."""
 
-    cfg = DeltaStudyConfig(
-        seed=seed,
-        poses=poses,
-        noise_mm=noise_mm,
-        noise_deg=noise_deg,
-        errors_mm=errors_mm,
-        errors_deg=errors_deg,
-    )
-    with console.status("simulating, identifying and evaluating the Delta..."):
-        result = run_delta_study(cfg)
-    summary = study_summary(result)
-    figures = _write_study(out, summary, result, -cfg.geometry.tcp[2], "Delta", "TCP", "workspace", "tool")
-    _print_evaluation(summary)
-    console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
+    def command(out: Path, **options: Any) -> None:
+        study = importlib.import_module(spec.module)
+        with console.status(f"simulating, identifying and evaluating {spec.title}..."):
+            run = study.reproduce(**options)
+        figures = _write_study(
+            out, run.summary, run.result, run.measured_h, run.robot, run.point, run.area, run.tool
+        )
+        _print_evaluation(run.summary, run.point)
+        console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
 
-
-@reproduce_app.command("hexa")
-def reproduce_hexa(
-    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/hexa"),
-    seed: Annotated[int, typer.Option(help="Seed of errors, poses and noise.")] = 0,
-    poses: Annotated[int, typer.Option(help="Identification poses.")] = 60,
-    noise_mm: Annotated[float, typer.Option(help="Position noise, std per axis (mm).")] = 0.01,
-    noise_deg: Annotated[float, typer.Option(help="Orientation noise, std per axis (deg).")] = 0.002,
-    errors_mm: Annotated[float, typer.Option(help="Std of the length and position errors (mm).")] = 0.1,
-    errors_deg: Annotated[
-        float, typer.Option(help="Std of the actuator axes' and joints' errors (deg).")
-    ] = 0.01,
-) -> None:
-    """The same comparison on the 321-HEXA: no calibration, the 321 model, the complete model at first order
-    and nonlinear, at two tools."""
-    from pkmcal.studies.hexa import HexaStudyConfig, run_hexa_study, study_summary
-
-    cfg = HexaStudyConfig(
-        seed=seed,
-        poses=poses,
-        noise_mm=noise_mm,
-        noise_deg=noise_deg,
-        errors_mm=errors_mm,
-        errors_deg=errors_deg,
-    )
-    with console.status("simulating, identifying and evaluating the HEXA..."):
-        result = run_hexa_study(cfg)
-    summary = study_summary(result)
-    figures = _write_study(out, summary, result, cfg.tool_lengths[0], "HEXA", "TCP", "workspace", "tool")
-    _print_evaluation(summary)
-    console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
+    keyword = inspect.Parameter.KEYWORD_ONLY
+    annotations: dict[str, Any] = {"out": Annotated[Path, typer.Option(help="Output folder.")]}
+    params = [inspect.Parameter("out", keyword, default=Path(f"out/{spec.command}"))]
+    for option in spec.options:
+        annotations[option.name] = Annotated[type(option.default), typer.Option(help=option.help)]
+        params.append(inspect.Parameter(option.name, keyword, default=option.default))
+    params = [p.replace(annotation=annotations[p.name]) for p in params]
+    command.__signature__ = inspect.Signature(params, return_annotation=None)  # type: ignore[attr-defined]
+    command.__annotations__ = {**annotations, "return": None}
+    command.__doc__ = spec.help
+    command.__name__ = f"reproduce_{spec.command.replace('-', '_')}"
+    return command
 
 
-@reproduce_app.command("linear-delta")
-def reproduce_linear_delta(
-    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/linear-delta"),
-    seed: Annotated[int, typer.Option(help="Seed of errors, poses and noise.")] = 0,
-    poses: Annotated[int, typer.Option(help="Identification poses.")] = 60,
-    noise_mm: Annotated[float, typer.Option(help="Nozzle position noise, std per axis (mm).")] = 0.01,
-    noise_deg: Annotated[float, typer.Option(help="Effector orientation noise, std per axis (deg).")] = 0.002,
-    errors_mm: Annotated[
-        float, typer.Option(help="Std of the length, offset and endstop errors (mm).")
-    ] = 0.1,
-    errors_deg: Annotated[float, typer.Option(help="Std of the towers' tilt errors (deg).")] = 0.05,
-    errors_ratio: Annotated[
-        float, typer.Option(help="Std of the joint-scale (step-distance) errors (dimensionless).")
-    ] = 1e-4,
-) -> None:
-    """The same comparison on a linear Delta (a 3D printer): no, classical and complete calibration at
-    several nozzle offsets."""
-    from pkmcal.studies.linear_delta import LinearDeltaStudyConfig, run_linear_delta_study, study_summary
-
-    cfg = LinearDeltaStudyConfig(
-        seed=seed,
-        poses=poses,
-        noise_mm=noise_mm,
-        noise_deg=noise_deg,
-        errors_mm=errors_mm,
-        errors_deg=errors_deg,
-        errors_ratio=errors_ratio,
-    )
-    with console.status("simulating, identifying and evaluating the linear Delta..."):
-        result = run_linear_delta_study(cfg)
-    summary = study_summary(result)
-    figures = _write_study(
-        out, summary, result, cfg.measured_h, "Linear Delta", "nozzle", "print area", "nozzle"
-    )
-    _print_evaluation(summary, "nozzle")
-    console.print(f"wrote {out}/summary.json and {', '.join(figures)}", highlight=False)
+# A kind's study is found through the registry: a new kind with a study gets its command with no change here.
+for _name in kinds():
+    _spec = get_kind(_name).study
+    if _spec is not None:
+        reproduce_app.command(_spec.command)(_study_command(_spec))
 
 
 def _print_evaluation(summary: dict[str, Any], point: str = "TCP") -> None:

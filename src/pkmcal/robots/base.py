@@ -373,6 +373,55 @@ GeometryReader = Callable[[Mapping[str, Any], str], Any]
 
 
 @dataclass(frozen=True)
+class StudyOption:
+    """One option of a kind's ``reproduce`` study: ``--name`` (underscores as hyphens) on the command line.
+
+    Attributes
+    ----------
+    name : str
+        The keyword of the study's ``reproduce`` function (``noise_mm``).
+    default : int or float
+        Its default (the study config's; a test checks they agree); its type is the option's.
+    help : str
+        The option's help, units named.
+    """
+
+    name: str
+    default: int | float
+    help: str
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """A kind's ``pkmcal reproduce`` study, found through the registry (:attr:`Kind.study`).
+
+    The command line builds ``pkmcal reproduce <command>`` from it without importing the study (whose
+    module is imported when the command runs): ``--out`` (default ``out/<command>``) and the
+    :attr:`options`. The study module's ``reproduce(**options)`` returns a
+    :class:`pkmcal.studies.summary.Reproduced` (its result, summary and figure labels).
+
+    Attributes
+    ----------
+    command : str
+        The command's name (``"delta"``, ``"linear-delta"``, ``"hexa"``).
+    module : str
+        The study module (``"pkmcal.studies.rotary_delta"``).
+    help : str
+        The command's help.
+    title : str
+        What is simulated, in the progress line (``"the Delta"``).
+    options : tuple of StudyOption
+        The study's options, in the order of ``--help``.
+    """
+
+    command: str
+    module: str
+    help: str
+    title: str
+    options: tuple[StudyOption, ...] = ()
+
+
+@dataclass(frozen=True)
 class Kind:
     """A registered robot kind.
 
@@ -418,6 +467,8 @@ class Kind:
         identification holds such a parameter at the file's value where the data determine it worse than
         that, and uses the tolerance as a prior otherwise
         (:mod:`pkmcal.identification.config_priors`).
+    study : StudySpec, optional
+        The kind's ``pkmcal reproduce`` study (the paper's comparison on a robot of the kind).
     """
 
     name: str
@@ -434,6 +485,7 @@ class Kind:
     probe_model: str | None = None
     classical_model: str | None = None
     config_tolerances: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    study: StudySpec | None = None
 
     def __post_init__(self) -> None:
         if not self.models:

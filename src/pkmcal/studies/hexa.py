@@ -24,7 +24,7 @@ from pkmcal.identification.workflow import Validation, identify
 from pkmcal.params import FloatArray
 from pkmcal.robots.hexa import HexaComplete, default_robot
 from pkmcal.simulation import random_errors, simulate_measurements
-from pkmcal.studies.summary import identification_block, record_of, stats_of
+from pkmcal.studies.summary import Reproduced, identification_block, record_of, stats_of
 
 #: The strategies, in plotting order: (model, method, compensation) of each calibrated one.
 STRATEGIES = ("none", "simplified", "improved", "nonlinear")
@@ -151,3 +151,26 @@ def study_summary(result: HexaStudyResult) -> dict[str, object]:
             for h, per in result.errors.items()
         },
     }
+
+
+def reproduce(
+    *,
+    seed: int = 0,
+    poses: int = 60,
+    noise_mm: float = 0.01,
+    noise_deg: float = 0.002,
+    errors_mm: float = 0.1,
+    errors_deg: float = 0.01,
+) -> Reproduced:
+    """``pkmcal reproduce hexa``: :func:`run_hexa_study` of the scenario with these values
+    (:class:`HexaStudyConfig`), its summary, and the figures' words."""
+    cfg = HexaStudyConfig(
+        seed=seed,
+        poses=poses,
+        noise_mm=noise_mm,
+        noise_deg=noise_deg,
+        errors_mm=errors_mm,
+        errors_deg=errors_deg,
+    )
+    result = run_hexa_study(cfg)
+    return Reproduced(result, dict(study_summary(result)), cfg.tool_lengths[0], "HEXA")

@@ -22,7 +22,7 @@ from pkmcal.robots.rotary_delta import RotaryDeltaComplete
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
-from pkmcal.studies.summary import identification_block, record_of, stats_of
+from pkmcal.studies.summary import Reproduced, identification_block, record_of, stats_of
 
 #: Strategies compared, in plotting order. ``improved*``: the paper's method (first-order identification,
 #: approximated compensation); ``nonlinear*``: nonlinear identification and exact compensation.
@@ -216,3 +216,26 @@ def study_summary(result: DeltaStudyResult) -> dict[str, object]:
             for h, per in result.errors.items()
         },
     }
+
+
+def reproduce(
+    *,
+    seed: int = 0,
+    poses: int = 60,
+    noise_mm: float = 0.01,
+    noise_deg: float = 0.002,
+    errors_mm: float = 0.3,
+    errors_deg: float = 0.03,
+) -> Reproduced:
+    """``pkmcal reproduce delta``: :func:`run_delta_study` of the scenario with these values
+    (:class:`DeltaStudyConfig`), its summary, and the figures' words."""
+    cfg = DeltaStudyConfig(
+        seed=seed,
+        poses=poses,
+        noise_mm=noise_mm,
+        noise_deg=noise_deg,
+        errors_mm=errors_mm,
+        errors_deg=errors_deg,
+    )
+    result = run_delta_study(cfg)
+    return Reproduced(result, dict(study_summary(result)), -cfg.geometry.tcp[2], "Delta")

@@ -1,6 +1,10 @@
-"""What the Delta-like studies' ``summary.json`` files share: error statistics and identification blocks."""
+"""What the Delta-like studies' ``summary.json`` files share: error statistics and identification blocks,
+and what a kind's ``reproduce`` study hands the command line (:class:`Reproduced`)."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -9,6 +13,34 @@ from pkmcal.identification.calibration import Calibration
 from pkmcal.identification.result import CalibrationRecord
 from pkmcal.io.calibration_file import write_part
 from pkmcal.params import FloatArray
+
+
+@dataclass(frozen=True)
+class Reproduced:
+    """A kind's ``reproduce`` study run: what its module's ``reproduce(**options)`` returns
+    (:class:`~pkmcal.robots.base.StudySpec`).
+
+    Attributes
+    ----------
+    result : object
+        The study's result: ``errors[h][strategy]`` (TCP error norms, mm), ``targets[h]`` and ``floor[h]``
+        per tool length ``h`` (mm).
+    summary : dict
+        Its ``summary.json`` (the figure names are added when they are drawn).
+    measured_h : float
+        The tool length measured (mm).
+    robot, point, area, tool : str
+        The figures' words: the robot (``"Delta"``), the point (``"TCP"``, ``"nozzle"``), the area
+        (``"workspace"``, ``"print area"``) and the tool (``"tool"``, ``"nozzle"``).
+    """
+
+    result: Any
+    summary: dict[str, Any]
+    measured_h: float
+    robot: str
+    point: str = "TCP"
+    area: str = "workspace"
+    tool: str = "tool"
 
 
 def stats_of(err: FloatArray, floor_mm: float) -> dict[str, float | None]:

@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike
 
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout, pose_error
-from pkmcal.robots.base import ALL_POSE_ROWS, Kind, Pose, Robot, RobotModel
+from pkmcal.robots.base import ALL_POSE_ROWS, Kind, Pose, Robot, RobotModel, StudyOption, StudySpec
 from pkmcal.robots.hexa.kinematics import (
     COMPLETE_LAYOUT,
     N_CHAINS,
@@ -397,6 +397,21 @@ KIND = Kind(
     joint_display="deg",
     aliases={"321": "simplified"},
     classical_model="simplified",
+    study=StudySpec(
+        command="hexa",
+        module="pkmcal.studies.hexa",
+        help="The same comparison on the 321-HEXA: no calibration, the 321 model, the complete model at "
+        "first order and nonlinear, at two tools.",
+        title="the HEXA",
+        options=(
+            StudyOption("seed", 0, "Seed of errors, poses and noise."),
+            StudyOption("poses", 60, "Identification poses."),
+            StudyOption("noise_mm", 0.01, "Position noise, std per axis (mm)."),
+            StudyOption("noise_deg", 0.002, "Orientation noise, std per axis (deg)."),
+            StudyOption("errors_mm", 0.1, "Std of the length and position errors (mm)."),
+            StudyOption("errors_deg", 0.01, "Std of the actuator axes' and joints' errors (deg)."),
+        ),
+    ),
 )
 
 __all__ = [

@@ -18,7 +18,16 @@ from numpy.typing import ArrayLike
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout, as_points
 from pkmcal.robots import rodplate
-from pkmcal.robots.base import POSITION_ROWS, CompensationMethod, Kind, Pose, Robot, RobotModel
+from pkmcal.robots.base import (
+    POSITION_ROWS,
+    CompensationMethod,
+    Kind,
+    Pose,
+    Robot,
+    RobotModel,
+    StudyOption,
+    StudySpec,
+)
 from pkmcal.robots.linear_delta import classical, complete
 from pkmcal.robots.linear_delta.complete import JOINT_LAYOUT, LinearDeltaGeometry
 
@@ -221,6 +230,24 @@ KIND = Kind(
     config_tolerances={
         model: {f"rod{i}": ROD_TOLERANCE_MM for i in (1, 2, 3)} for model in ("classical", "classical-tilt")
     },
+    study=StudySpec(
+        command="linear-delta",
+        module="pkmcal.studies.linear_delta",
+        help="The same comparison on a linear Delta (a 3D printer): no, classical and complete calibration "
+        "at several nozzle offsets.",
+        title="the linear Delta",
+        options=(
+            StudyOption("seed", 0, "Seed of errors, poses and noise."),
+            StudyOption("poses", 60, "Identification poses."),
+            StudyOption("noise_mm", 0.01, "Nozzle position noise, std per axis (mm)."),
+            StudyOption("noise_deg", 0.002, "Effector orientation noise, std per axis (deg)."),
+            StudyOption("errors_mm", 0.1, "Std of the length, offset and endstop errors (mm)."),
+            StudyOption("errors_deg", 0.05, "Std of the towers' tilt errors (deg)."),
+            StudyOption(
+                "errors_ratio", 1e-4, "Std of the joint-scale (step-distance) errors (dimensionless)."
+            ),
+        ),
+    ),
 )
 
 __all__ = [

@@ -19,7 +19,16 @@ from numpy.typing import ArrayLike
 from pkmcal.errors import PkmcalError
 from pkmcal.params import FloatArray, ParameterLayout, as_points
 from pkmcal.robots import rodplate
-from pkmcal.robots.base import POSITION_ROWS, CompensationMethod, Kind, Pose, Robot, RobotModel
+from pkmcal.robots.base import (
+    POSITION_ROWS,
+    CompensationMethod,
+    Kind,
+    Pose,
+    Robot,
+    RobotModel,
+    StudyOption,
+    StudySpec,
+)
 from pkmcal.robots.rotary_delta import classical, complete, fast, workspace
 from pkmcal.robots.rotary_delta.classical import LENGTH_FIELDS, DeltaGeometry
 
@@ -236,6 +245,20 @@ KIND = Kind(
     classical_model="simplified",
     joint_display="deg",
     robot_of=robot_of,
+    study=StudySpec(
+        command="delta",
+        module="pkmcal.studies.rotary_delta",
+        help="The paper's comparison on the Delta: no, classical and improved calibration at several tools.",
+        title="the Delta",
+        options=(
+            StudyOption("seed", 0, "Seed of errors, poses and noise."),
+            StudyOption("poses", 60, "Identification poses."),
+            StudyOption("noise_mm", 0.01, "Position noise, std per axis (mm)."),
+            StudyOption("noise_deg", 0.002, "Orientation noise, std per axis (deg)."),
+            StudyOption("errors_mm", 0.3, "Std of the length and position errors (mm)."),
+            StudyOption("errors_deg", 0.03, "Std of the actuator rotation errors (deg)."),
+        ),
+    ),
 )
 
 __all__ = [

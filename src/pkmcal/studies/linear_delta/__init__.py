@@ -33,7 +33,7 @@ from pkmcal.robots import linear_delta as kind
 from pkmcal.robots.base import CompensationMethod, Robot, RobotModel
 from pkmcal.robots.linear_delta import complete as linear
 from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
-from pkmcal.studies.summary import identification_block, record_of, stats_of
+from pkmcal.studies.summary import Reproduced, identification_block, record_of, stats_of
 
 #: Strategies compared, in plotting order, named as in :mod:`pkmcal.studies.rotary_delta` so that the
 #: command line's figures and tables apply unchanged. ``classical``: the firmware's 12 virtual-rod errors
@@ -305,3 +305,30 @@ def study_summary(result: LinearDeltaStudyResult) -> dict[str, object]:
             for h, per in result.errors.items()
         },
     }
+
+
+def reproduce(
+    *,
+    seed: int = 0,
+    poses: int = 60,
+    noise_mm: float = 0.01,
+    noise_deg: float = 0.002,
+    errors_mm: float = 0.1,
+    errors_deg: float = 0.05,
+    errors_ratio: float = 1e-4,
+) -> Reproduced:
+    """``pkmcal reproduce linear-delta``: :func:`run_linear_delta_study` of the scenario with these values
+    (:class:`LinearDeltaStudyConfig`), its summary, and the figures' words."""
+    cfg = LinearDeltaStudyConfig(
+        seed=seed,
+        poses=poses,
+        noise_mm=noise_mm,
+        noise_deg=noise_deg,
+        errors_mm=errors_mm,
+        errors_deg=errors_deg,
+        errors_ratio=errors_ratio,
+    )
+    result = run_linear_delta_study(cfg)
+    return Reproduced(
+        result, dict(study_summary(result)), cfg.measured_h, "Linear Delta", "nozzle", "print area", "nozzle"
+    )
