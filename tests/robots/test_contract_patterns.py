@@ -78,7 +78,8 @@ def test_each_kind_says_its_shape(name: str) -> None:
     for model_name in kind.models:
         model = kind.model(kind.default_robot(), model_name)
         assert model.characteristic_length > 0
-        assert model.predicts_orientation == (set(ROTATION_ROWS) <= set(model.pose_rows))
+        assert model.rotation_rows == tuple(r for r in ROTATION_ROWS if r in model.pose_rows)
+        assert model.predicts_orientation == bool(model.rotation_rows) == model.plate_turns
         for rod in model.rod_length_errors:
             assert rod in model.layout.names
     complete = kind.model(kind.default_robot())

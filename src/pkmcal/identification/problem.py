@@ -231,6 +231,18 @@ class Problem:
         return self.robot_model.predicts_orientation
 
     @property
+    def _rotation(self) -> slice | list[int]:
+        """The components of the orientation residual the model predicts (its ``rotation_rows``, counted
+        from the first rotation row): every component (a slice: no copy) or the listed ones."""
+        rows = [r - 3 for r in self.robot_model.rotation_rows]
+        return slice(None) if rows == [0, 1, 2] else rows
+
+    @property
+    def _n_rotation(self) -> int:
+        """How many orientation rows a pose gives (the model's ``rotation_rows``)."""
+        return len(self.robot_model.rotation_rows)
+
+    @property
     def _turns(self) -> bool:
         """Whether the model's plate may turn (any rotation row predicted): points then move with it."""
         return self.robot_model.plate_turns
@@ -290,10 +302,10 @@ class Problem:
         units: list[str] = ["mm"] * (3 * pose.size)
         owner = [np.repeat(pose, 3)]
         if self.use_orientation:
-            n = m.n_poses
-            sig.append(np.full(3 * n, self.sigma_rad))
-            units += ["rad"] * (3 * n)
-            owner.append(np.repeat(np.arange(n), 3))
+            n, k = m.n_poses, self._n_rotation
+            sig.append(np.full(k * n, self.sigma_rad))
+            units += ["rad"] * (k * n)
+            owner.append(np.repeat(np.arange(n), k))
         n_p, n_h, n_d = m.n_poses, m.n_heights, m.n_distances
         sig += [np.full(n_h, self.height_sigma), np.full(n_d, self.distance_sigma)]
         units += [HEIGHT_UNIT] * n_h + [DISTANCE_UNIT] * n_d
@@ -336,7 +348,7 @@ class Problem:
         sol = self.forward(dk)
         parts: list[FloatArray] = [(meas_base - self.predicted_points(sol, pose, points)).ravel()]
         if self.use_orientation:
-            parts.append(self._orientation_residual(sol.R, T).ravel())
+            parts.append(self._orientation_residual(sol.R, T)[:, self._rotation].ravel())
         th = self.layout.check_vector(theta, "parameter vector")
         if self.measurements.heights is not None or self.measurements.distances is not None:
             tcp, _ = self.touch(dk)
@@ -470,12 +482,13 @@ class Problem:
         nk = self.model_layout.size
         n = self.layout.size
         n_poses, n_pts = q.shape[0], pose.size
-        n_or = 3 * n_poses if self.use_orientation else 0
+        n_or = self._n_rotation * n_poses if self.use_orientation else 0
         m = self.measurements
         n_touch = m.n_heights + m.n_distances
         out = np.zeros((3 * n_pts + n_or + n_touch + len(self.priors), n))
         pts = out[: 3 * n_pts].reshape(n_pts, 3, n)
-        ori = out[3 * n_pts : 3 * n_pts + n_or].reshape(-1, 3, n)
+        k_or = max(self._n_rotation, 1)
+        ori = out[3 * n_pts : 3 * n_pts + n_or].reshape(n_or // k_or, k_or, n)
         T = self._transform(fr)
         r_or = np.empty((n_poses, 3)) if n_or else None
         sequential = bool(np.all(pose == np.arange(n_pts))) if n_pts == n_poses else False
@@ -516,8 +529,9 @@ class Problem:
         r_or: FloatArray | None,
         sequential: bool,
     ) -> None:
-        """Fill the point rows (``pts``, (P, 3, n)), orientation rows (``ori``, (N, 3, n)) and orientation
-        residuals (``r_or``, (N, 3)) of poses ``a:b``; ``sol`` is the forward solution of those poses."""
+        """Fill the point rows (``pts``, (P, 3, n)), orientation rows (``ori``, (N, k, n): the model's
+        :attr:`_rotation` rows) and orientation residuals (``r_or``, (N, 3)) of poses ``a:b``; ``sol`` is the
+        forward solution of those poses."""
         nk = self.model_layout.size
         if sequential:
             mine: np.ndarray | slice = slice(a, b)
@@ -538,7 +552,7 @@ class Problem:
             r = rotation_vector(Rm @ np.swapaxes(sol.R, -1, -2))
             r_or[a:b] = r
             Jr_inv = np.swapaxes(np.linalg.inv(left_jacobian(r)), -1, -2)
-            ori[a:b, :, :nk] = Jr_inv @ S0[:, 3:, :]
+            ori[a:b, :, :nk] = (Jr_inv @ S0[:, 3:, :])[:, self._rotation, :]
 
     def _frame_jacobian(
         self, fr: FloatArray, measured: FloatArray, n_poses: int, r_or: FloatArray | None
@@ -555,7 +569,7 @@ class Problem:
         if r_or is not None:
             # r = rotvec(Rot(w) R0 R_meas R^T): dr = J_l(r)^-1 J_l(w) dw.
             d_w = np.linalg.inv(left_jacobian(r_or)) @ Jl
-            d_or = np.concatenate([d_w, np.zeros((n_poses, 3, 3))], axis=-1)
+            d_or = np.concatenate([d_w, np.zeros((n_poses, 3, 3))], axis=-1)[:, self._rotation, :]
             rows.append(-d_or.reshape(-1, 6))
         return np.concatenate(rows, axis=0)
 

@@ -49,7 +49,7 @@ from numpy.typing import ArrayLike
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.linear import LINEAR_RANK_TOL, analyse_identifiability, triangular_factor
 from pkmcal.params import FloatArray, ParameterLayout
-from pkmcal.robots.base import Pose, RobotModel
+from pkmcal.robots.base import POSITION_ROWS, Pose, RobotModel
 from pkmcal.rotations import skew
 
 #: What is measured at a pose: the full pose (TCP and plate orientation), the TCP position, named plate
@@ -98,10 +98,6 @@ class Measured:
                 raise PkmcalError(f"the noise {name} must be a finite number > 0, got {v}")
         if self.what == "targets" and not self.targets:
             raise PkmcalError("measuring plate targets needs at least one target name")
-
-    def rows_per_pose(self) -> int:
-        """``r``: rows of one pose's measurement."""
-        return {"full": 6, "positions": 3, "targets": 3 * len(self.targets), "heights": 1}[self.what]
 
 
 def check_measurable(model: RobotModel, measured: Measured) -> None:
@@ -189,7 +185,8 @@ def observation_blocks(
     Returns
     -------
     B : ndarray, shape (N, r, n)
-        Full pose: ``[S_pos / sigma_mm; S_rot / sigma_rad]``; positions: ``S_pos / sigma_mm``; targets: the
+        Full pose: ``[S_pos / sigma_mm; S_rot / sigma_rad]`` (the rotation rows the model predicts);
+        positions: ``S_pos / sigma_mm``; targets: the
         sensitivity of each target point (``S_pos - [R (p - t)]x S_rot``) over ``sigma_mm``, targets in
         order; heights: ``S_z / sigma_mm`` (the TCP height, row 2).
     """
@@ -202,8 +199,9 @@ def observation_blocks(
     sol: Pose = model.forward_pose(qa, dk)
     S = model.sensitivity(qa, dk, pose=sol)
     if measured.what == "full":
-        w = np.array([1.0 / measured.sigma_mm] * 3 + [1.0 / measured.sigma_rad] * 3)
-        out: FloatArray = S[:, :6, :] * w[None, :, None]
+        rows = [*POSITION_ROWS, *model.rotation_rows]  # the rotation the model predicts
+        w = np.array([1.0 / measured.sigma_mm] * 3 + [1.0 / measured.sigma_rad] * len(model.rotation_rows))
+        out: FloatArray = S[:, rows, :] * w[None, :, None]
         return out
     if measured.what == "positions":
         return S[:, :3, :] / measured.sigma_mm

@@ -213,16 +213,23 @@ class RobotModel(abc.ABC):
         return {}
 
     @property
+    def rotation_rows(self) -> tuple[int, ...]:
+        """The rows of :data:`ROTATION_ROWS` in :attr:`pose_rows`: the parts of the plate's rotation the
+        model predicts (all three for a plate that turns freely, ``(5,)`` for one that turns about the
+        base's z only, none for a plate that never turns)."""
+        return tuple(r for r in ROTATION_ROWS if r in self.pose_rows)
+
+    @property
     def predicts_orientation(self) -> bool:
-        """Whether the model predicts the plate's rotation: all of :data:`ROTATION_ROWS` in
-        :attr:`pose_rows` (a measured orientation can then be used)."""
-        return set(ROTATION_ROWS) <= set(self.pose_rows)
+        """Whether the model predicts any part of the plate's rotation (:attr:`rotation_rows`): a measured
+        orientation can then be used, on those rows."""
+        return bool(self.rotation_rows)
 
     @property
     def plate_turns(self) -> bool:
         """Whether the model's plate may turn (any of :data:`ROTATION_ROWS` predicted): a point on the
         plate then moves with the rotation."""
-        return any(r in self.pose_rows for r in ROTATION_ROWS)
+        return bool(self.rotation_rows)
 
     def with_robot(self, robot: Robot) -> RobotModel:
         """The same model bound to another robot of the same kind."""
