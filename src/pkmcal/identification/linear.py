@@ -219,18 +219,14 @@ def _analyse_factor(
         late = {layout.index(p) for p in deferred}
         order = [p for p in order if p not in late] + [p for p in order if p in late]
 
-    # Greedy selection: modified Gram-Schmidt (twice, for stability) on the unit-norm columns.
-    basis: list[FloatArray] = []
-    chosen: list[int] = []
-    for j in order:
-        v = Wn[:, j].copy()
-        for _ in range(2):
-            for b in basis:
-                v -= (b @ v) * b
-        res = float(np.linalg.norm(v))
-        if res > tol:
-            basis.append(v / res)
-            chosen.append(j)
+    chosen = _greedy(Wn, order, tol)
+    if priority is not None:
+        # Taken in the priority's order, a combination the data do not see can pass the tolerance spread
+        # over two or three columns; the numerical rank does not depend on the order. The columns the
+        # pivoted QR of the chosen set finds dependent (residual below the tolerance) are left out.
+        sub = Wn[:, chosen]
+        kept = _greedy(sub, pivot_order(sub, np.ones(len(chosen), dtype=bool)), tol)
+        chosen = [chosen[k] for k in sorted(kept)]
     poor: list[int] = []
     if max_std is not None and chosen:
         limit = np.array([max_std[u] for u in layout.units])
@@ -257,6 +253,23 @@ def _analyse_factor(
         singular_values=sv,
         poorly_determined=tuple(layout.names[j] for j in sorted(poor)),
     )
+
+
+def _greedy(Wn: FloatArray, order: Sequence[int], tol: float) -> list[int]:
+    """The columns of ``Wn`` taken in ``order`` whose residual after projection on those already taken is
+    above ``tol``: modified Gram-Schmidt (twice, for stability) on the unit-norm columns."""
+    basis: list[FloatArray] = []
+    chosen: list[int] = []
+    for j in order:
+        v = Wn[:, j].copy()
+        for _ in range(2):
+            for b in basis:
+                v -= (b @ v) * b
+        res = float(np.linalg.norm(v))
+        if res > tol:
+            basis.append(v / res)
+            chosen.append(j)
+    return chosen
 
 
 #: Columns whose residual norms agree to this relative amount count as tied in :func:`pivot_order`.
