@@ -9,8 +9,8 @@ constant name. The rules:
    module except each other.
 2. **Kinds stay in their module.** A *kind module* is ``pkmcal.robots.<name>`` (module or subpackage) for
    any ``<name>`` not in :data:`ROBOTS_SHARED` (the contract, the firmware contract, the shared rod-and-plate
-   kinematics and the robot table); today ``rotary_delta``, ``linear_delta`` and ``planar`` (the
-   paper's mechanism, not registered). A kind module may be imported only by
+   kinematics and the robot table); today ``rotary_delta``, ``linear_delta``, ``hexa`` and ``planar``
+   (the paper's mechanism). A kind module may be imported only by
 
    * its own kind (``pkmcal.robots.<name>.*``),
    * its study, ``pkmcal.studies.<name>`` (a study may import its own kind, no other),

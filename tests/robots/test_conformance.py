@@ -417,6 +417,26 @@ def weighted_sensitivity(model: RobotModel, q: FloatArray, dk: FloatArray) -> Fl
     return (S * w[None, :, None]).reshape(-1, model.layout.size)
 
 
+def held_effect(
+    model: RobotModel, q: FloatArray, dk: FloatArray, base: tuple[int, ...], d: FloatArray
+) -> float:
+    """What the errors outside the base, off by ``d`` there, do at joints ``q`` that no change of the base
+    can (mm, rotations at the robot's length): the part of ``S_o d_o`` outside the span of ``S_b``.
+
+    Zero, to rounding, for a structural base (the Deltas', the HEXA's). The rank tolerance (1e-8 of a
+    column) holds a direction the data see more faintly than that: the planar mechanism's ``a2x`` away
+    from its nominal geometry, seen only through the plate's tilt (1.7e-9 of its column), whose 0.17 mm
+    error then turns the plate by 2.5e-12 rad.
+    """
+    others = [j for j in range(model.layout.size) if j not in base]
+    if not others:
+        return 0.0
+    S = weighted_sensitivity(model, q, dk)
+    Q, _ = np.linalg.qr(S[:, list(base)])
+    v = S[:, others] @ d[others]
+    return float(np.abs(v - Q @ (Q.T @ v)).max())
+
+
 def predicted(model: RobotModel, meas: Any, dk: FloatArray) -> tuple[FloatArray, FloatArray | None]:
     """What the measurements hold, predicted by ``model`` with errors ``dk``: points (M, 3), rotations."""
     pose = model.forward_pose(meas.q, dk)
@@ -456,24 +476,31 @@ def test_simulate_identify_recover(kind: str, name: str, variant: str) -> None:
     assert found.shape == dk.shape
     length = model.characteristic_length
 
-    # The identified model reproduces the measurements ...
+    # The identified model reproduces the measurements (to what the errors held outside the base do
+    # there that the base cannot: nothing for a structural base) ...
+    assert cal.identification is not None
+    base = cal.identification.identifiability.base
+    held = held_effect(model, meas.q, dk, base, found - dk)
     pts, R = predicted(model, meas, found)
     measured = meas.target_position if meas.target_position is not None else meas.position
     assert measured is not None
-    np.testing.assert_allclose(pts, measured, rtol=0, atol=EXACT_MM)
+    np.testing.assert_allclose(pts, measured, rtol=0, atol=EXACT_MM + held)
     if meas.rotvec is not None:
         assert R is not None
         turn = rotation_vector(R @ transpose(rotation_matrix(meas.rotvec)))
-        assert np.abs(turn).max() * length <= EXACT_MM
+        assert np.abs(turn).max() * length <= EXACT_MM + held
     # ... and other poses: TCP, plate targets, plate rotation.
     q_new = model.workspace_joints(50, np.random.default_rng(10))
+    held = held_effect(model, q_new, dk, base, found - dk)
     true_pose, found_pose = model.forward_pose(q_new, dk), model.forward_pose(q_new, found)
-    np.testing.assert_allclose(found_pose.tcp, true_pose.tcp, rtol=0, atol=EXACT_MM)
-    assert np.abs(rotation_vector(found_pose.R @ transpose(true_pose.R))).max() * length <= EXACT_MM
+    np.testing.assert_allclose(found_pose.tcp, true_pose.tcp, rtol=0, atol=EXACT_MM + held)
+    turn = np.abs(rotation_vector(found_pose.R @ transpose(true_pose.R))).max() * length
+    assert turn <= EXACT_MM + held, (turn, held)
     for _, p in TARGETS:
         pp = np.tile(p, (50, 1))
+        atol = EXACT_MM + held * (1.0 + float(np.linalg.norm(p)) / length)
         np.testing.assert_allclose(
-            model.plate_points(found_pose, pp), model.plate_points(true_pose, pp), rtol=0, atol=EXACT_MM
+            model.plate_points(found_pose, pp), model.plate_points(true_pose, pp), rtol=0, atol=atol
         )
 
     # The errors, within the base: the difference d = found - true is invisible, S d = 0 to second order,

@@ -314,14 +314,20 @@ def check_orientation_units(spec: Spec, m: Measurements, fit: Fit) -> Calibratio
 
 
 def check_metres(robot: object) -> CalibrationWarning | None:
-    """A robot file whose dimensions look like metres: a length of its ``[geometry]`` (the kind's table,
-    :attr:`pkmcal.robots.base.Kind.write_geometry`; ``tcp`` aside) below :data:`METRES_BELOW_MM`.
+    """A robot file whose dimensions look like metres: a positive length of its ``[geometry]`` (the kind's
+    table, :attr:`pkmcal.robots.base.Kind.write_geometry`; ``tcp`` and angles, ``*_deg``, aside) below
+    :data:`METRES_BELOW_MM`.
 
     ``robot``: a Robot, a model or a kind's geometry."""
     r = as_robot(robot)
     table = get_kind(r.kind).write_geometry(r.geometry)
-    dims = {k: v for k, v in table.items() if isinstance(v, int | float) and not isinstance(v, bool)}
-    small = [f"{k} = {v:g}" for k, v in dims.items() if v < METRES_BELOW_MM]
+    dims = {
+        k: v
+        for k, v in table.items()
+        if isinstance(v, int | float) and not isinstance(v, bool) and not k.endswith("_deg")
+    }
+    # A zero (or negative) entry is an offset, not a size: only positive lengths can look like metres.
+    small = [f"{k} = {v:g}" for k, v in dims.items() if 0 < v < METRES_BELOW_MM]
     if not small:
         return None
     return _warning(

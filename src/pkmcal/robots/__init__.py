@@ -107,6 +107,9 @@ register(linear_delta.KIND, firmware=FIRMWARE)
 from pkmcal.robots import hexa  # noqa: E402
 
 register(hexa.KIND)
+from pkmcal.robots import planar  # noqa: E402
+
+register(planar.KIND)
 
 __all__ = [
     "Kind",
