@@ -76,6 +76,7 @@ from pkmcal.identification.registration import (  # noqa: E402
     rigid_fit_covariance,
 )
 from pkmcal.identification.result import RegistrationRecord  # noqa: E402
+from pkmcal.io.calibration_file import calibration_info  # noqa: E402
 from pkmcal.robots.rotary_delta import RotaryDeltaComplete  # noqa: E402
 from pkmcal.robots.rotary_delta import complete as delta  # noqa: E402
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry  # noqa: E402
@@ -145,15 +146,15 @@ def _frame_kwargs(mode: str, registration: RigidTransform | None) -> dict[str, A
 
 def _values(cal: Calibration) -> dict[str, dict[str, Any]]:
     """Parameters of the calibration file by name (geometry and tracker frame)."""
-    out = {p["name"]: p for p in cal.info["parameters"]}
-    fe = cal.info.get("frame_estimate")
+    out = {p["name"]: p for p in calibration_info(cal)["parameters"]}
+    fe = calibration_info(cal).get("frame_estimate")
     if fe:
         out |= {p["name"]: p for p in fe["parameters"]}
     return out
 
 
 def _frame_transform(cal: Calibration) -> RigidTransform:
-    fe = cal.info["frame_estimate"]
+    fe = calibration_info(cal)["frame_estimate"]
     R = rotation_matrix(np.radians(np.asarray(fe["base_from_tracker_rotation_deg"])))
     return RigidTransform(R=R, t=np.asarray(fe["base_from_tracker_translation_mm"], dtype=float))
 
@@ -162,7 +163,7 @@ def _predicted_ms(cal: Calibration, q_c: np.ndarray, x: np.ndarray) -> float:
     """Mean over targets ``x`` of the predicted TCP error variance: the file's covariance (robot only) at
     the compensated joints ``q_c``, plus the registration's when the file has it."""
     lay = cal.layout
-    cov = cal.info["covariance"]
+    cov = calibration_info(cal)["covariance"]
     names = list(cov["parameters"])
     matrix = np.asarray(cov["matrix"], dtype=float).reshape(len(names), len(names))
     keep = [k for k, s in enumerate(names) if s in lay.names]
@@ -171,7 +172,7 @@ def _predicted_ms(cal: Calibration, q_c: np.ndarray, x: np.ndarray) -> float:
     C = matrix[np.ix_(keep, keep)] / np.outer(scale, scale)
     sd = tcp_standard_deviation(RotaryDeltaComplete.from_geometry(cal.geometry), q_c, cal.dk, idx, C)
     # The registration's own error, when the file records it (as calibration_workspace_error adds it).
-    reg = registration_tcp_variance(cal.info.get("registration"), x)
+    reg = registration_tcp_variance(calibration_info(cal).get("registration"), x)
     return float(np.mean(sd**2 + (0.0 if reg is None else reg)))
 
 
@@ -190,7 +191,7 @@ def _compensate(cal: Calibration, x: np.ndarray) -> tuple[np.ndarray, bool]:
 def _z_scores(cal: Calibration, ref: Calibration, free: tuple[str, ...]) -> dict[str, float]:
     """``(value - reference) / std`` of every parameter free in both (frame parameters as transforms)."""
     est, truth = _values(cal), _values(ref)
-    ref_free = set(ref.info["nonlinear"]["free"])
+    ref_free = set(calibration_info(ref)["nonlinear"]["free"])
     out = {}
     for name in free:
         if name in ref_free and not name.startswith("frame_"):
@@ -249,13 +250,13 @@ def one_draw(
     # held parameters (a) at the values this calibration holds them at, (b) at their noiseless first-order
     # values (the same first-order base as this calibration).
     ref_frame = _frame_kwargs(mode, true_frame)
-    free = tuple(cal.info["nonlinear"]["free"])
+    free = tuple(calibration_info(cal)["nonlinear"]["free"])
     est = _values(cal)
     first = identify(
         GEOMETRY,
         clean,
         method="first-order",
-        only=tuple(cal.info["base"]),
+        only=tuple(calibration_info(cal)["base"]),
         validation=NO_VAL,
         **sig,
         **ref_frame,
@@ -266,9 +267,9 @@ def one_draw(
         n: est[n]["value"] for n in est if n not in free and not n.startswith("frame_")
     }
     out = Draw(
-        sigma0=float(cal.info["sigma0"]),
+        sigma0=float(calibration_info(cal)["sigma0"]),
         free_set=free,
-        warnings=tuple(w["code"] for w in cal.info.get("warnings", [])),
+        warnings=tuple(w["code"] for w in calibration_info(cal).get("warnings", [])),
     )
     # Frame parameters are neither listed nor fixed: a joint frame estimate always frees them, and those the
     # selection holds stay at the reference's own first-order values.
@@ -276,15 +277,15 @@ def one_draw(
     for key, held in (("same_held", same_held), ("noiseless_held", noiseless_held)):
         fix = {n: v for n, v in held.items() if not n.startswith("frame_")}
         ref = identify(GEOMETRY, clean, only=geometry_free, fix=fix, validation=NO_VAL, **sig, **ref_frame)
-        out.reference_differs += len(set(free) ^ set(ref.info["nonlinear"]["free"]))
+        out.reference_differs += len(set(free) ^ set(calibration_info(ref)["nonlinear"]["free"]))
         out.z[key] = _z_scores(cal, ref, free)
-    if true_frame is not None and "frame_estimate" in cal.info and "frame_rx" in free:
+    if true_frame is not None and "frame_estimate" in calibration_info(cal) and "frame_rx" in free:
         d_true = np.degrees(rotation_vector(_frame_transform(cal).R @ true_frame.R.T))
         out.frame_rotation_error_deg = d_true.tolist()
         out.frame_rotation_z_true = [
             float(d_true[k] / est[n]["std"]) if n in free else float("nan") for k, n in enumerate(FRAME_ROT)
         ]
-        crb = cal.info["frame_estimate"].get("rotation_std_all_free_deg") or []
+        crb = calibration_info(cal)["frame_estimate"].get("rotation_std_all_free_deg") or []
         if len(crb) == 3:
             out.frame_rotation_z_true_all_free = [float(d_true[k] / crb[k]) for k in range(3)]
     x = delta.forward_complete(q_eval, GEOMETRY).tcp
@@ -292,7 +293,7 @@ def one_draw(
     err = np.linalg.norm(delta.forward_complete(q_c, GEOMETRY, dk).tcp - x, axis=1)
     out.achieved_ms = float(np.mean(err**2))
     out.predicted_ms = _predicted_ms(cal, q_c, x)
-    v = cal.info["validation"]
+    v = calibration_info(cal)["validation"]
     if validate and "achieved_rms_mm" in v:
         out.validation = (float(v["achieved_rms_mm"]), float(v["predicted_rms_mm"]))
     return out

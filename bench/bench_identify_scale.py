@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from pkmcal.io.calibration_file import calibration_info
+
 ROOT = Path(__file__).resolve().parents[1]
 #: The targets of the issue: identify 100,000 full poses under 2 GB and 2 minutes.
 TARGET_POSES = 100_000
@@ -65,9 +67,9 @@ def worker(n: int, validation: str) -> dict[str, Any]:
     cal = identify(g, m, validation=Validation.parse(validation))
     out["identify_s"], out["identify_cpu_s"] = time.perf_counter() - t0, _cpu_s() - c0
     out["rss_peak_mb"] = _rss_mb()
-    out["sigma0"] = cal.info["sigma0"]
-    out["evaluations"] = cal.info["nonlinear"]["convergence"]["evaluations"]
-    v = cal.info["validation"]
+    out["sigma0"] = calibration_info(cal)["sigma0"]
+    out["evaluations"] = calibration_info(cal)["nonlinear"]["convergence"]["evaluations"]
+    v = calibration_info(cal)["validation"]
     out["validation_ratio"] = v.get("ratio")
     return out
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from pkmcal import Validation, identify
 from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
+from pkmcal.io.calibration_file import calibration_info
 from pkmcal.io.files import write_json
 from pkmcal.io.measurements import write_measurements, write_targets
 from pkmcal.io.robot_file import robot_to_toml
@@ -102,7 +103,7 @@ def bench_identification(g: DeltaGeometry, dk: np.ndarray, rng: np.random.Genera
             res["cal"] = identify(g, m, sigma_mm=0.01, sigma_deg=0.002, validation=Validation("none"))
 
         t = median_time(run, 3 if n <= 1000 else 1)
-        conv = res["cal"].info["nonlinear"]["convergence"]
+        conv = calibration_info(res["cal"])["nonlinear"]["convergence"]
         out[str(n)] = {"median_s": t, "seconds_per_pose": t / n, "evaluations": conv["evaluations"]}
         print(f"identify {n} poses: {t:.3f} s ({conv['evaluations']} evaluations)")
     return out
@@ -127,7 +128,7 @@ def bench_cli(g: DeltaGeometry, dk: np.ndarray, rng: np.random.Generator) -> dic
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr)
-    from pkmcal.identification.calibration import calibration_from_dict
+    from pkmcal.io.calibration_file import calibration_from_dict
 
     cal = calibration_from_dict(json.loads((d / "c.json").read_text()))
     q_mem = np.degrees(cal.compensate(x, g))

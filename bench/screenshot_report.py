@@ -29,6 +29,7 @@ import numpy as np
 
 from pkmcal import identify
 from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
+from pkmcal.io.calibration_file import calibration_info
 from pkmcal.report import render_report
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
@@ -64,7 +65,7 @@ def simulated_calibration(seed: int = 0) -> dict[str, Any]:
     assert pos is not None
     pos[[6, 31]] += np.array([1.5, -0.8, 0.4])
     cal = identify(g, replace(m, position=pos), sigma_mm=0.01, sigma_deg=0.002)
-    return dict(cal.info) | {"measurements": "simulated (bench/screenshot_report.py)"}
+    return dict(calibration_info(cal)) | {"measurements": "simulated (bench/screenshot_report.py)"}
 
 
 def screenshot(chromium: str, page: Path, out: Path, width: int, height: int) -> None:

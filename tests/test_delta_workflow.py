@@ -372,7 +372,7 @@ def test_reproduce_delta(tmp_path: Path) -> None:
 
 
 def test_streamed_compensation_equals_the_in_memory_path(simulated: dict[str, Path]) -> None:
-    from pkmcal.identification.calibration import calibration_from_dict
+    from pkmcal.io.calibration_file import calibration_from_dict
 
     d = simulated["dir"]
     calib = d / "calib_stream.json"

@@ -7,7 +7,7 @@ import pytest
 
 from pkmcal import PkmcalError
 from pkmcal.data import Measurements
-from pkmcal.identification.calibration import calibration_from_dict
+from pkmcal.io.calibration_file import calibration_from_dict
 from pkmcal.io.measurements import read_measurements, read_targets, write_joints, write_measurements
 from pkmcal.io.robot_file import load_robot, robot_to_dict, robot_to_toml
 from pkmcal.params import ParameterLayout

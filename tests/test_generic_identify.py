@@ -33,14 +33,13 @@ from pkmcal import PkmcalError, Validation, identify
 from pkmcal.identification import checks
 from pkmcal.identification.calibration import (
     Calibration,
-    calibration_from_dict,
     calibration_from_record,
     calibration_workspace_error,
 )
 from pkmcal.identification.nonlinear import NOISELESS_SIGMA
 from pkmcal.identification.problem import Problem, RigidTransform
 from pkmcal.identification.result import ParameterEstimate
-from pkmcal.io.calibration_file import write_calibration
+from pkmcal.io.calibration_file import calibration_from_dict, calibration_info, write_calibration
 from pkmcal.robots import get_kind
 from pkmcal.rotations import rotation_matrix
 from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
@@ -104,10 +103,12 @@ def test_simulated_measurements_are_the_model_plus_noise(printer: dict[str, Any]
 def test_ranks(printer: dict[str, Any], model: str, positions: bool, rank: int, n: int) -> None:
     m = replace(printer["noisy"], rotvec=None) if positions else printer["noisy"]
     cal = identify(ROBOT, m, model=model, method="first-order", **NOISY)  # type: ignore[arg-type]
-    assert cal.info["rank"] == rank and cal.info["n_parameters"] == n
-    assert cal.info["model"] == model and cal.info["robot"]["kind"] == "linear_delta"
-    assert cal.info["position_only"] is (positions or model != "complete")
-    assert not any(w["code"] == "rank-low" for w in cal.info["warnings"])
+    assert calibration_info(cal)["rank"] == rank and calibration_info(cal)["n_parameters"] == n
+    assert (
+        calibration_info(cal)["model"] == model and calibration_info(cal)["robot"]["kind"] == "linear_delta"
+    )
+    assert calibration_info(cal)["position_only"] is (positions or model != "complete")
+    assert not any(w["code"] == "rank-low" for w in calibration_info(cal)["warnings"])
 
 
 def test_classical_models_cannot_fit_the_complete_printer(printer: dict[str, Any]) -> None:
@@ -115,8 +116,10 @@ def test_classical_models_cannot_fit_the_complete_printer(printer: dict[str, Any
     complete = identify(ROBOT, m, **NOISY)  # type: ignore[arg-type]
     classical = identify(ROBOT, m, model="simplified", **NOISY)  # type: ignore[arg-type]
     assert classical.model == "classical"  # the alias, resolved
-    assert 0.8 < complete.info["sigma0"] < 1.25
-    assert classical.info["sigma0"] > 2.0 and "sigma0-high" in [w["code"] for w in classical.info["warnings"]]
+    assert 0.8 < calibration_info(complete)["sigma0"] < 1.25
+    assert calibration_info(classical)["sigma0"] > 2.0 and "sigma0-high" in [
+        w["code"] for w in calibration_info(classical)["warnings"]
+    ]
 
 
 @pytest.mark.parametrize("method", ["first-order", "nonlinear"])
@@ -129,7 +132,10 @@ def test_noisy_identification_predicts_other_poses(printer: dict[str, Any], meth
     # The identified printer predicts unseen poses to the noise level (0.01 mm per axis, 60 poses), far
     # better than the nominal one (off by the 0.1 mm errors).
     assert err.max() < 0.03 < before.max()
-    assert cal.info["n_parameters"] == 54 and [p["unit"] for p in cal.info["parameters"]][-1] == "1"
+    assert (
+        calibration_info(cal)["n_parameters"] == 54
+        and [p["unit"] for p in calibration_info(cal)["parameters"]][-1] == "1"
+    )
 
 
 def _reproduces(cal: Calibration, dk_true: np.ndarray, q: np.ndarray, model: str = "complete") -> float:
@@ -143,9 +149,9 @@ def test_noiseless_nonlinear_identification_is_exact(printer: dict[str, Any]) ->
     cal = identify(ROBOT, printer["exact"], **NOISELESS)  # type: ignore[arg-type]
     # The structural (first-order) rank is 33; on noiseless data the exact model separates and fits more
     # (the rank counts the identified parameters, issue 19).
-    assert cal.info["method"] == "nonlinear" and cal.info["first_order_rank"] == 33
-    assert cal.info["rank"] == cal.info["nonlinear"]["n_free"] > 33
-    assert cal.info["residuals"]["after"]["position_max_mm"] < 1e-9
+    assert calibration_info(cal)["method"] == "nonlinear" and calibration_info(cal)["first_order_rank"] == 33
+    assert calibration_info(cal)["rank"] == calibration_info(cal)["nonlinear"]["n_free"] > 33
+    assert calibration_info(cal)["residuals"]["after"]["position_max_mm"] < 1e-9
     assert _reproduces(cal, printer["dk"], printer["q"]) < 1e-9
     assert _reproduces(cal, printer["dk"], workspace_joints(ROBOT, 50, np.random.default_rng(6))) < 1e-9
     # The paper's single first-order step leaves its linearisation error.
@@ -159,7 +165,10 @@ def test_noiseless_nonlinear_identification_from_positions_is_exact(printer: dic
     them (48 free for a structural rank of 30) and converges slowly along them."""
     m = replace(printer["exact"], rotvec=None)
     cal = identify(ROBOT, m, **NOISELESS)  # type: ignore[arg-type]
-    assert cal.info["first_order_rank"] == 30 and cal.info["rank"] == cal.info["nonlinear"]["n_free"]
+    assert (
+        calibration_info(cal)["first_order_rank"] == 30
+        and calibration_info(cal)["rank"] == calibration_info(cal)["nonlinear"]["n_free"]
+    )
     assert _reproduces(cal, printer["dk"], printer["q"]) < 1e-9
     assert _reproduces(cal, printer["dk"], workspace_joints(ROBOT, 50, np.random.default_rng(6))) < 1e-9
 
@@ -173,7 +182,7 @@ def test_noiseless_classical_printer_is_identified_exactly(model: str) -> None:
     q = workspace_joints(ROBOT, 40, rng)
     m = simulate_measurements(ROBOT, dk, q, 0.0, 0.0, rng, model=model)
     cal = identify(ROBOT, m, model=model, **NOISELESS)  # type: ignore[arg-type]
-    assert cal.info["rank"] == lay.size
+    assert calibration_info(cal)["rank"] == lay.size
     assert _reproduces(cal, dk, q, model) < 1e-9
     assert _reproduces(cal, dk, workspace_joints(ROBOT, 50, rng), model) < 1e-9
 
@@ -185,14 +194,14 @@ def test_tracker_frame_with_a_registration(printer: dict[str, Any]) -> None:
     )
     reg = RigidTransform(R=TRACKER_R.T, t=-TRACKER_R.T @ TRACKER_T)
     cal = identify(ROBOT, m, frame="tracker", registration=reg, **NOISELESS)  # type: ignore[arg-type]
-    fe = cal.info["frame_estimate"]
+    fe = calibration_info(cal)["frame_estimate"]
     assert fe["source"] == "registration" and fe["base_frame_determined"] is True
-    assert cal.info["first_order_rank"] == 33
+    assert calibration_info(cal)["first_order_rank"] == 33
     assert _reproduces(cal, printer["dk"], printer["q"]) < 1e-9
     # Without the registration the frame is estimated with the geometry: shifted, and compensation says so.
     joint = identify(ROBOT, replace(m, rotvec=None), frame="tracker", **NOISY)  # type: ignore[arg-type]
-    assert joint.info["frame_estimate"]["base_frame_determined"] is False
-    assert "base-frame-shifted" in [w["code"] for w in joint.info["warnings"]]
+    assert calibration_info(joint)["frame_estimate"]["base_frame_determined"] is False
+    assert "base-frame-shifted" in [w["code"] for w in calibration_info(joint)["warnings"]]
     with pytest.raises(PkmcalError, match="--accept-frame-shift"):
         joint.compensate(np.array([[0.0, 0.0, 50.0]]))
 
@@ -230,20 +239,20 @@ def test_compensation_reaches_the_targets_on_the_identified_model(
 
 
 def test_the_calibration_file_reads_back(exact_calibration: Calibration) -> None:
-    back = calibration_from_dict(dict(exact_calibration.info), source="c.json")
+    back = calibration_from_dict(dict(calibration_info(exact_calibration)), source="c.json")
     assert back.model == "complete" and back.robot == exact_calibration.robot
     np.testing.assert_allclose(back.dk, exact_calibration.dk, rtol=1e-12, atol=1e-15)
     x = np.array([[0.0, 0.0, 40.0], [50.0, -30.0, 100.0]])
     np.testing.assert_allclose(back.compensate(x), exact_calibration.compensate(x), rtol=0, atol=1e-9)
-    assert [p["unit"] for p in back.info["parameters"] if p["name"] == "s1"] == ["1"]
+    assert [p["unit"] for p in calibration_info(back)["parameters"] if p["name"] == "s1"] == ["1"]
     other = replace(ROBOT, geometry=replace(ROBOT.geometry, rod_length=310.0))
     with pytest.raises(PkmcalError, match="rod_length 300 mm in the calibration, 310 mm in the robot file"):
         back.compensate(x, other)
 
 
 def test_identify_builds_the_record_the_file_is_written_from(exact_calibration: Calibration) -> None:
-    """The record holds the identified errors in display units; ``info`` is its file (version first, the
-    same dict at every access); a full file read back carries its record, a minimal one none."""
+    """The record holds the identified errors in display units; ``calibration_info`` is its file (version
+    first); a full file read back carries its record, a minimal one none."""
     cal = exact_calibration
     rec = cal.record
     assert rec is not None and rec.model == cal.model == "complete" and rec.measurement.frame == "base"
@@ -256,11 +265,11 @@ def test_identify_builds_the_record_the_file_is_written_from(exact_calibration: 
     assert sum(p.status == "identified" for p in rec.parameters) == len(rec.covariance.parameters)
     assert rec.validation.outcome == "not-run" and rec.provenance.command is None
     data = write_calibration(rec)
-    assert cal.info == data and cal.info is cal.info and next(iter(data)) == "format_version"
+    assert calibration_info(cal) == data and next(iter(data)) == "format_version"
     full = calibration_from_dict(data, source="c.json")
     assert full.record is not None and write_calibration(full.record) == data
     minimal = calibration_from_dict({k: data[k] for k in ("model", "robot", "parameters")})
-    assert minimal.record is None and minimal.info == {}
+    assert minimal.record is None and calibration_info(minimal) == {}
     for back in (full, minimal, calibration_from_record(rec)):
         np.testing.assert_array_equal(back.dk, full.dk)
         assert back.frame_shift is None and back.robot == cal.robot
@@ -270,7 +279,7 @@ def test_identify_builds_the_record_the_file_is_written_from(exact_calibration: 
 
 def test_workspace_error_of_a_calibration_file(printer: dict[str, Any]) -> None:
     cal = identify(ROBOT, printer["noisy"], **NOISY)  # type: ignore[arg-type]
-    ws = calibration_workspace_error(calibration_from_dict(dict(cal.info)), n_targets=60)
+    ws = calibration_workspace_error(calibration_from_dict(dict(calibration_info(cal))), n_targets=60)
     assert ws.compensated and ws.targets.shape == (60, 3)
     q = workspace_joints(ROBOT, 60, np.random.default_rng(0))  # the same seeded joints
     nominal = KIND.model(ROBOT, "complete")
@@ -298,15 +307,15 @@ def test_every_option_works_for_the_linear_delta(printer: dict[str, Any]) -> Non
         sigma_mm=0.01,
         sigma_deg=0.002,
     )
-    assert [p["pose"] for p in cal.info["outliers"]["poses"]] == ["8"]
-    status = {p["name"]: p for p in cal.info["parameters"]}
+    assert [p["pose"] for p in calibration_info(cal)["outliers"]["poses"]] == ["8"]
+    status = {p["name"]: p for p in calibration_info(cal)["parameters"]}
     assert status["s1"]["status"] == "fixed" and status["s1"]["value"] == 0.0
-    assert 0.75 < cal.info["validation"]["ratio"] < 1.3
+    assert 0.75 < calibration_info(cal)["validation"]["ratio"] < 1.3
     only = [n for n in COMPLETE.names if n.startswith(("o", "s"))]
     sub = identify(ROBOT, m, only=only, method="first-order", **NOISY)  # type: ignore[arg-type]
-    assert len(sub.info["excluded"]) == 48 and sub.info["rank"] == 6
+    assert len(calibration_info(sub)["excluded"]) == 48 and calibration_info(sub)["rank"] == 6
     robust = identify(ROBOT, bad, outliers="robust", **NOISY)  # type: ignore[arg-type]
-    assert [p["pose"] for p in robust.info["outliers"]["poses"]] == ["8"]
+    assert [p["pose"] for p in calibration_info(robust)["outliers"]["poses"]] == ["8"]
 
 
 def test_plate_targets_on_the_effector(printer: dict[str, Any]) -> None:
@@ -317,7 +326,7 @@ def test_plate_targets_on_the_effector(printer: dict[str, Any]) -> None:
     m = simulate_measurements(robot, printer["dk"], printer["q"], 0.0, 0.0, rng, targets=("A", "B", "C"))
     cal = identify(robot, m, **NOISELESS)  # type: ignore[arg-type]
     # three points give the orientation: the first-order rank of full poses
-    assert cal.info["measured"] == "targets" and cal.info["first_order_rank"] == 33
+    assert calibration_info(cal)["measured"] == "targets" and calibration_info(cal)["first_order_rank"] == 33
     assert _reproduces(cal, printer["dk"], printer["q"]) < 1e-9
 
 

@@ -76,13 +76,7 @@ BELOW_FILES = (
 
 #: ``(importing module, imported prefix)``: violations that work in progress is removing (issues 10, 20).
 #: Each matches every import of the prefix (or below it) by that module. Empty this set as the work lands.
-ALLOWED_FOR_NOW: frozenset[tuple[str, str]] = frozenset(
-    {
-        # A Calibration converts to and from its file (``info``, ``calibration_from_dict``): the codec
-        # belongs in io, the type in identification (issue 20: to be split).
-        ("pkmcal.identification.calibration", "pkmcal.io.calibration_file"),
-    }
-)
+ALLOWED_FOR_NOW: frozenset[tuple[str, str]] = frozenset()
 
 
 @dataclass(frozen=True)

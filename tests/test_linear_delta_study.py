@@ -14,6 +14,7 @@ import pytest
 from pkmcal.errors import PkmcalError
 from pkmcal.identification.nonlinear import NOISELESS_SIGMA
 from pkmcal.identification.workflow import Validation, identify
+from pkmcal.io.calibration_file import calibration_info
 from pkmcal.robots import as_model, get_kind
 from pkmcal.simulation import random_errors, simulate_measurements, workspace_joints
 from pkmcal.studies.linear_delta import (
@@ -92,8 +93,11 @@ def test_ranks_are_the_structural_ones(result: LinearDeltaStudyResult) -> None:
     # effector's turn about the nozzle unseen), the classical models fully identifiable. The structural rank
     # is the first-order one; the record's rank counts the identified parameters (issue 19), which the exact
     # model may make more (the nonlinear full-pose fit identifies 36 here).
-    ranks = {s: (c.info["first_order_rank"], c.info["n_parameters"]) for s, c in result.calibrations.items()}
-    nl = result.calibrations["nonlinear"].info
+    ranks = {
+        s: (calibration_info(c)["first_order_rank"], calibration_info(c)["n_parameters"])
+        for s, c in result.calibrations.items()
+    }
+    nl = calibration_info(result.calibrations["nonlinear"])
     assert nl["rank"] == nl["nonlinear"]["n_free"] >= nl["first_order_rank"]
     assert ranks == {
         "classical": (12, 12),
@@ -129,8 +133,8 @@ def test_classical_is_good_at_the_measured_nozzle_only(result: LinearDeltaStudyR
     for h in (0.0, H_LONG):
         assert err[h]["classical"] > err[H_MEASURED]["classical"]
     # Its residuals at the measured nozzle are not noise: it fits the data worse than they allow.
-    assert result.calibrations["classical"].info["sigma0"] > 2
-    assert 0.5 < result.calibrations["nonlinear"].info["sigma0"] < 2
+    assert calibration_info(result.calibrations["classical"])["sigma0"] > 2
+    assert 0.5 < calibration_info(result.calibrations["nonlinear"])["sigma0"] < 2
 
 
 def test_complete_beats_classical_at_a_long_nozzle_by_the_tilt_it_cannot_see(

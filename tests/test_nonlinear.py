@@ -10,6 +10,7 @@ import scipy.stats
 from pkmcal import PkmcalError, compensate_exact, identify
 from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
 from pkmcal.identification.nonlinear import NOISELESS_SIGMA, identify_nonlinear
+from pkmcal.io.calibration_file import calibration_info
 from pkmcal.robots.planar import (
     COMPLETE_LAYOUT,
     TABLE2_ERRORS,
@@ -129,10 +130,10 @@ def test_delta_noiseless_round_trip_recovers_the_tcp() -> None:
     dk = random_errors(delta.COMPLETE_LAYOUT, 0.3, 0.03, rng)
     meas = simulate_measurements(g, dk, workspace_joints(g, 40, rng), 0.0, 0.0, rng)
     cal = identify(g, meas, sigma_mm=NOISELESS_SIGMA, sigma_deg=NOISELESS_SIGMA)
-    assert cal.info["method"] == "nonlinear"
+    assert calibration_info(cal)["method"] == "nonlinear"
     # Noiseless: the exact model separates more than the first-order 42 directions, and fits them all (the
     # rank counts the identified parameters, issue 19).
-    assert cal.info["rank"] == cal.info["nonlinear"]["n_free"] > 42
+    assert calibration_info(cal)["rank"] == calibration_info(cal)["nonlinear"]["n_free"] > 42
     first = identify(g, meas, method="first-order", sigma_mm=NOISELESS_SIGMA, sigma_deg=NOISELESS_SIGMA)
     for h in (0.0, 100.0, 400.0):
         gh = replace(g, tcp=(0.0, 0.0, -h))

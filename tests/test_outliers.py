@@ -18,6 +18,7 @@ from pkmcal import Validation, identify
 from pkmcal.data import Measurements
 from pkmcal.identification.calibration import random_errors, simulate_measurements, workspace_joints
 from pkmcal.identification.outliers import DEFAULT_OUTLIER_THRESHOLD, MAX_OUTLIER_FRACTION
+from pkmcal.io.calibration_file import calibration_info
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.rotations import rotation_matrix, rotation_vector
@@ -58,7 +59,7 @@ def plant(m: Measurements, poses: list[int], sizes: list[float], rng: np.random.
 
 
 def flagged(cal: object) -> set[str]:
-    return {o["pose"] for o in cal.info["outliers"]["poses"]}  # type: ignore[attr-defined]
+    return {o["pose"] for o in calibration_info(cal)["outliers"]["poses"]}  # type: ignore[attr-defined]
 
 
 def labels(poses: list[int]) -> set[str]:
@@ -84,10 +85,11 @@ def test_unequal_blunders_are_all_found_and_no_clean_pose_with_them(kind: str) -
         sigma_deg=SIGMA_DEG,
     )
     assert flagged(cal) == labels(bad)
-    worst = cal.info["outliers"]["poses"][0]
+    worst = calibration_info(cal)["outliers"]["poses"][0]
     assert worst["pose"] == "4"  # listed worst first
     assert all(
-        o["residual_sigma"] > cal.info["outliers"]["limit_sigma"] for o in cal.info["outliers"]["poses"]
+        o["residual_sigma"] > calibration_info(cal)["outliers"]["limit_sigma"]
+        for o in calibration_info(cal)["outliers"]["poses"]
     )
 
 
@@ -186,7 +188,7 @@ def test_the_limit_is_relative_to_what_noise_gives_for_six_rows_per_pose() -> No
     c6 = np.sqrt(scipy.stats.chi2.median(6) / 6)
     expected = DEFAULT_OUTLIER_THRESHOLD * 3.0 / c6
     assert flagged(cal) == set()
-    assert 0.95 * expected < cal.info["outliers"]["limit_sigma"] < 1.0 * expected
+    assert 0.95 * expected < calibration_info(cal)["outliers"]["limit_sigma"] < 1.0 * expected
 
 
 @pytest.mark.parametrize("factor", [1 / 3, 3.0])
@@ -212,6 +214,6 @@ def test_a_wrongly_stated_sigma_neither_hides_blunders_nor_flags_clean_poses(fac
     # sigma0 of the fit without the blunders estimates the misstatement: sigma0^2 dof / (1/factor)^2 is
     # chi-square with dof = 37 poses x 6 rows - 42 = 180; its 5e-5 and 1 - 5e-5 quantiles bound sigma0
     # (a 1e-4 false-failure window: [0.75, 1.28] of 1/factor).
-    dof = cal.info["n_equations"] - cal.info["rank"]
+    dof = calibration_info(cal)["n_equations"] - calibration_info(cal)["rank"]
     lo, hi = np.sqrt(scipy.stats.chi2.ppf([5e-5, 1 - 5e-5], dof) / dof)
-    assert lo / factor < cal.info["sigma0"] < hi / factor
+    assert lo / factor < calibration_info(cal)["sigma0"] < hi / factor

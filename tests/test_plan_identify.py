@@ -14,8 +14,7 @@ from typer.testing import CliRunner
 import pkmcal
 from pkmcal.cli import STRICT_EXIT, app
 from pkmcal.errors import PkmcalError
-from pkmcal.identification.calibration import calibration_from_dict
-from pkmcal.io.calibration_file import read_calibration, write_calibration
+from pkmcal.io.calibration_file import calibration_from_dict, read_calibration, write_calibration
 from pkmcal.io.plan_file import plan_from_dict, plan_to_dict, read_plan
 from pkmcal.planning.compare import JOINT_TOLERANCE, WORSE_BY, compare_with_plan
 

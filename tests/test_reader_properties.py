@@ -28,7 +28,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pkmcal import PkmcalError
-from pkmcal.identification.calibration import calibration_from_dict
+from pkmcal.io.calibration_file import calibration_from_dict
 from pkmcal.io.measurements import (
     MAX_ABS_DEG,
     MAX_ABS_MM,

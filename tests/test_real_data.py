@@ -13,6 +13,7 @@ from pkmcal.identification.calibration import (
     workspace_joints,
 )
 from pkmcal.identification.problem import fit_rigid
+from pkmcal.io.calibration_file import calibration_info
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
 from pkmcal.rotations import rotation_matrix, rotation_vector
@@ -47,9 +48,9 @@ def test_three_targets_identify_what_full_pose_does_one_does_not(robot: dict) ->
     one = simulate_measurements(G, robot["dk"], robot["q"], 0.01, 0.002, rng, targets=("T1",))
     c3 = identify(G, three, validation=NO_VAL, **SIG)
     c1 = identify(G, one, validation=NO_VAL, **SIG)
-    assert c3.info["measured"] == "targets" and c3.info["n_equations"] == 50 * 9
-    assert c3.info["rank"] == full.info["rank"] == 42
-    assert c1.info["rank"] == 38
+    assert calibration_info(c3)["measured"] == "targets" and calibration_info(c3)["n_equations"] == 50 * 9
+    assert calibration_info(c3)["rank"] == calibration_info(full)["rank"] == 42
+    assert calibration_info(c1)["rank"] == 38
     for h in (100.0, 400.0):
         assert tcp_error(robot, c3, h) < 0.1
         assert tcp_error(robot, full, h) < 0.1
@@ -66,10 +67,13 @@ def test_tracker_frame_by_registration_and_jointly(robot: dict) -> None:
     assert res.max() < 0.03
     np.testing.assert_allclose(T.R, R.T, atol=1e-4)
     reg = identify(G, meas, frame="tracker", registration=T, validation=NO_VAL, **SIG)
-    assert reg.info["rank"] == 42 and reg.info["frame_estimate"]["source"] == "registration"
+    assert (
+        calibration_info(reg)["rank"] == 42
+        and calibration_info(reg)["frame_estimate"]["source"] == "registration"
+    )
     assert tcp_error(robot, reg, 100.0) < 0.1 and tcp_error(robot, reg, 400.0) < 0.15
     joint = identify(G, meas, frame="tracker", validation=NO_VAL, **SIG)
-    fe = joint.info["frame_estimate"]
+    fe = calibration_info(joint)["frame_estimate"]
     # At the nominal robot a tracker shift or rotation is an exact combination of the robot's errors: on
     # the measured points the rotation separates only by about 1e-3 (through the robot's own errors).
     assert fe["separable"] == []
@@ -87,19 +91,19 @@ def test_fix_prior_and_subset(robot: dict) -> None:
     rng = np.random.default_rng(3)
     meas = simulate_measurements(G, robot["dk"], robot["q"], 0.01, 0.002, rng)
     fixed = identify(G, meas, fix={"l11": 0.25}, validation=NO_VAL, **SIG)
-    p = {q["name"]: q for q in fixed.info["parameters"]}
+    p = {q["name"]: q for q in calibration_info(fixed)["parameters"]}
     assert p["l11"]["value"] == 0.25 and p["l11"].get("fixed") and p["l11"]["std"] is None
-    assert fixed.info["fixed"] == {"l11": 0.25}
+    assert calibration_info(fixed)["fixed"] == {"l11": 0.25}
     free = identify(G, meas, validation=NO_VAL, **SIG)
     tight = identify(G, meas, priors={"l12": (0.0, 0.001)}, validation=NO_VAL, **SIG)
-    pf = {q["name"]: q for q in free.info["parameters"]}
-    pt = {q["name"]: q for q in tight.info["parameters"]}
+    pf = {q["name"]: q for q in calibration_info(free)["parameters"]}
+    pt = {q["name"]: q for q in calibration_info(tight)["parameters"]}
     # A tight prior at 0 pulls the estimate to it and shrinks its standard deviation.
     assert abs(pt["l12"]["value"]) < 0.2 * abs(pf["l12"]["value"])
     assert pt["l12"]["std"] < 0.1 * pf["l12"]["std"]
     subset = identify(G, meas, only=["l11", "l12", "l21"], method="first-order", validation=NO_VAL, **SIG)
-    est = [q["name"] for q in subset.info["parameters"] if q["estimated"]]
-    assert est == ["l11", "l12", "l21"] and subset.info["rank"] == 3
+    est = [q["name"] for q in calibration_info(subset)["parameters"] if q["estimated"]]
+    assert est == ["l11", "l12", "l21"] and calibration_info(subset)["rank"] == 3
     with pytest.raises(PkmcalError, match="unknown parameter 'l99'"):
         identify(G, meas, fix={"l99": 1.0}, validation=NO_VAL, **SIG)
     with pytest.raises(PkmcalError, match="both fixed and given a prior"):
@@ -126,9 +130,9 @@ def gross(robot: dict) -> dict:
 @pytest.mark.parametrize("mode", ["flag", "drop", "robust"])
 def test_gross_errors_are_found_and_handled(robot: dict, gross: dict, mode: str) -> None:
     cal = identify(G, gross["bad"], outliers=mode, validation=NO_VAL, **SIG)
-    listed = {o["pose"] for o in cal.info["outliers"]["poses"]}
+    listed = {o["pose"] for o in calibration_info(cal)["outliers"]["poses"]}
     assert listed == gross["labels"]
-    assert all(o["residual_sigma"] > 10 for o in cal.info["outliers"]["poses"])
+    assert all(o["residual_sigma"] > 10 for o in calibration_info(cal)["outliers"]["poses"])
     keep = np.array([k for k in range(50) if k not in gross["idx"]])
     reference = identify(G, gross["clean"].subset(keep), validation=NO_VAL, **SIG)
     for h in (100.0, 400.0):
@@ -141,13 +145,13 @@ def test_gross_errors_are_found_and_handled(robot: dict, gross: dict, mode: str)
 
 def test_clean_data_have_no_outliers_and_validate(robot: dict, gross: dict) -> None:
     cal = identify(G, gross["clean"], validation=Validation("kfold", 5), **SIG)
-    assert cal.info["outliers"]["poses"] == []
-    v = cal.info["validation"]
+    assert calibration_info(cal)["outliers"]["poses"] == []
+    v = calibration_info(cal)["validation"]
     assert v["folds"] == 5 and v["points"] == 50
     assert 0.75 < v["ratio"] < 1.3
     assert v["floor_rms_mm"] < v["predicted_rms_mm"] < 2 * v["achieved_rms_mm"]
     hold = identify(G, gross["clean"], validation=Validation.parse("holdout:0.2"), **SIG)
-    assert hold.info["validation"]["points"] == 10
+    assert calibration_info(hold)["validation"]["points"] == 10
 
 
 def test_unknown_target_and_bad_validation_are_errors(robot: dict) -> None:

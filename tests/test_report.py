@@ -13,11 +13,11 @@ from figure_digest import digest_figures, figure_count
 from pkmcal import PkmcalError, identify
 from pkmcal.compensation import tcp_standard_deviation
 from pkmcal.identification.calibration import (
-    calibration_from_dict,
     random_errors,
     simulate_measurements,
     workspace_joints,
 )
+from pkmcal.io.calibration_file import calibration_from_dict, calibration_info
 from pkmcal.report import correlation_matrix, render_report, write_report
 from pkmcal.robots.rotary_delta import RotaryDeltaComplete
 from pkmcal.robots.rotary_delta import complete as delta
@@ -73,7 +73,7 @@ def calibration(measurements: Any) -> dict[str, Any]:
     pos = m.position.copy()
     pos[[4, 17]] += 0.6
     cal = identify(g, replace(m, position=pos), sigma_mm=0.01, sigma_deg=0.002)
-    return dict(cal.info) | {
+    return dict(calibration_info(cal)) | {
         "pkmcal_version": "0.1.0",
         "command": ["pkmcal", "identify", "--robot", "r<>.toml"],
     }
@@ -172,7 +172,7 @@ def test_missing_keys_are_named(calibration: dict[str, Any]) -> None:
 def test_first_order_position_only_renders(measurements: Any) -> None:
     g, m = measurements
     cal = identify(g, replace(m, rotvec=None), method="first-order", sigma_mm=0.01, sigma_deg=0.002)
-    text = render_report(old_format(dict(cal.info)))
+    text = render_report(old_format(dict(calibration_info(cal))))
     assert "first-order" in row_of(text, "method")
     assert ">yes<" in row_of(text, "position only")
     assert "position RMS (mm)" in text
@@ -180,7 +180,9 @@ def test_first_order_position_only_renders(measurements: Any) -> None:
     assert "orientation RMS" not in text
     assert "Nonlinear fit" not in text
     assert "none flagged" in text
-    assert f"{cal.info['rank']} of {cal.info['n_parameters']}" in row_of(text, "rank")
+    assert f"{calibration_info(cal)['rank']} of {calibration_info(cal)['n_parameters']}" in row_of(
+        text, "rank"
+    )
     # pose residuals (sigma), their histogram, validation summary bars, TCP over the workspace, correlation
     assert len(images(text)) == 5
     assert "first-order identification: its linearisation error adds" in text
@@ -338,7 +340,7 @@ def test_tcp_error_over_the_workspace(measurements: Any, truth: Any) -> None:
     g, m = measurements
     _, dk_true = truth
     cal = identify(g, m, sigma_mm=0.01, sigma_deg=0.002)
-    ws = calibration_workspace_error(calibration_from_dict(dict(cal.info)))
+    ws = calibration_workspace_error(calibration_from_dict(dict(calibration_info(cal))))
     q = workspace_joints(g, ws.targets.shape[0], np.random.default_rng(0))
     np.testing.assert_allclose(ws.targets, delta.forward_complete(q, g).tcp)
     true_before = np.linalg.norm(delta.forward_complete(q, g, dk_true).tcp - ws.targets, axis=1)
@@ -352,11 +354,11 @@ def test_tcp_error_over_the_workspace(measurements: Any, truth: Any) -> None:
     np.testing.assert_allclose(ws.after_sd_mm, expected, rtol=1e-6)
     achieved = np.linalg.norm(delta.forward_complete(q_c, g, dk_true).tcp - ws.targets, axis=1)
     assert 0.3 < np.sqrt(np.mean(achieved**2)) / np.sqrt(np.mean(ws.after_sd_mm**2)) < 3.0
-    text = render_report(cal.info)
+    text = render_report(calibration_info(cal))
     table = section(text, "TCP error over the workspace")
     assert f">{np.sqrt(np.mean(ws.before_mm**2)):.4g}<" in row_of(table, "before compensation")
     assert f">{np.max(ws.after_sd_mm):.4g}<" in row_of(table, "after compensation (predicted 1 σ)")
-    assert cal.info["sigma0"] < 1.5 and '<div class="warning">' not in table
+    assert calibration_info(cal)["sigma0"] < 1.5 and '<div class="warning">' not in table
 
 
 def test_tcp_prediction_is_flagged_when_the_fit_does_not_match_the_noise(
@@ -374,7 +376,7 @@ def test_classical_calibration_says_what_its_prediction_leaves_out(measurements:
     g, m = measurements
     cal = identify(g, replace(m, rotvec=None), model="simplified", sigma_mm=0.01, sigma_deg=0.002)
     verdict = "ok: fit consistent with the stated noise"
-    text = text_of(cal.info | {"verdict": verdict, "warnings": []})
+    text = text_of(calibration_info(cal) | {"verdict": verdict, "warnings": []})
     assert f'<div class="verdict ok">✔ verdict: {verdict}</div>' in text
     assert '<ul class="warnings">' not in text
     assert "the classical virtual-rod model cannot represent every error" in text

@@ -11,7 +11,6 @@ from pkmcal.identification import checks, result, stages
 from pkmcal.identification import workflow as di
 from pkmcal.identification.calibration import (
     Calibration,
-    calibration_from_dict,
     calibration_from_record,
     random_errors,
     simulate_measurements,
@@ -24,7 +23,12 @@ from pkmcal.identification.result import (
     ValidationResult,
     ValidationScores,
 )
-from pkmcal.io.calibration_file import read_calibration, write_calibration
+from pkmcal.io.calibration_file import (
+    calibration_from_dict,
+    calibration_info,
+    read_calibration,
+    write_calibration,
+)
 from pkmcal.robots.rotary_delta import complete as delta
 from pkmcal.robots.rotary_delta import fast as delta_fast
 from pkmcal.robots.rotary_delta.classical import DeltaGeometry
@@ -57,21 +61,27 @@ def test_kept_outliers_warn_and_the_validation_scores_the_written_model(robot: d
     val = Validation("kfold", 4)
     flag = identify(G, bad, validation=val, **SIG)
     drop = identify(G, bad, outliers="drop", validation=val, **SIG)
-    assert [p["pose"] for p in flag.info["outliers"]["poses"]] == ["6", "23"] or sorted(
-        p["pose"] for p in flag.info["outliers"]["poses"]
+    assert [p["pose"] for p in calibration_info(flag)["outliers"]["poses"]] == ["6", "23"] or sorted(
+        p["pose"] for p in calibration_info(flag)["outliers"]["poses"]
     ) == ["23", "6"]
-    assert "outliers-kept" in codes(flag) and "--outliers drop" in flag.info["warnings"][0]["message"]
-    assert flag.info["verdict"].startswith("check:") and "outliers-kept" in flag.info["verdict"]
+    assert (
+        "outliers-kept" in codes(flag)
+        and "--outliers drop" in calibration_info(flag)["warnings"][0]["message"]
+    )
+    assert (
+        calibration_info(flag)["verdict"].startswith("check:")
+        and "outliers-kept" in calibration_info(flag)["verdict"]
+    )
     # The written model was fitted with the two bad poses: its validation says so (it said 1.05 before).
-    assert flag.info["validation"]["ratio"] > 2.0 and "validation-ratio" in codes(flag)
-    assert 0.75 < drop.info["validation"]["ratio"] < 1.3
+    assert calibration_info(flag)["validation"]["ratio"] > 2.0 and "validation-ratio" in codes(flag)
+    assert 0.75 < calibration_info(drop)["validation"]["ratio"] < 1.3
     assert "outliers-kept" not in codes(drop)
     # The held-out points scored are the unflagged ones, the same in both modes.
-    pp = flag.info["validation"]["per_point"]
+    pp = calibration_info(flag)["validation"]["per_point"]
     assert "6" not in pp["pose"] and "23" not in pp["pose"] and len(pp["pose"]) == 38
-    assert sorted(pp["pose"]) == sorted(drop.info["validation"]["per_point"]["pose"])
+    assert sorted(pp["pose"]) == sorted(calibration_info(drop)["validation"]["per_point"]["pose"])
     rms = float(np.sqrt(np.mean(np.square(pp["achieved_mm"]))))
-    assert rms == pytest.approx(flag.info["validation"]["achieved_rms_mm"], rel=1e-12)
+    assert rms == pytest.approx(calibration_info(flag)["validation"]["achieved_rms_mm"], rel=1e-12)
 
 
 @pytest.mark.parametrize("registration", [False, True])
@@ -89,7 +99,7 @@ def test_a_small_blunder_is_found_on_a_robot_with_large_errors(registration: boo
     cal = identify(
         G, replace(meas, position=pos), frame="tracker", registration=reg, validation=NO_VAL, **SIG
     )
-    out = cal.info["outliers"]
+    out = calibration_info(cal)["outliers"]
     assert [p["pose"] for p in out["poses"]] == ["8"]
     assert out["limit_sigma"] < 5.5 < out["poses"][0]["residual_sigma"]
 
@@ -106,12 +116,12 @@ def test_a_gross_blunder_in_positions_only_is_found_by_the_second_search(seed: i
     pos = m.position.copy()
     pos[5] += [3.0, 0.0, 4.0]
     cal = identify(G, replace(m, position=pos), method="first-order", validation=NO_VAL, sigma_mm=0.01)
-    assert [p["pose"] for p in cal.info["outliers"]["poses"]] == ["6"]
+    assert [p["pose"] for p in calibration_info(cal)["outliers"]["poses"]] == ["6"]
 
 
 def test_clean_data_verdict_ok_statuses_and_pose_residuals_in_mm(robot: dict) -> None:
     cal = identify(G, robot["meas"], validation=Validation("kfold", 4), **SIG)
-    info = cal.info
+    info = calibration_info(cal)
     assert info["warnings"] == [] and info["verdict"].startswith("ok:")
     for p in info["parameters"]:
         assert p["status"] in result.STATUSES
@@ -184,7 +194,7 @@ def test_poses_bunched_in_one_corner_give_a_low_rank_warning(robot: dict) -> Non
     q = np.radians(-10.0) + rng.uniform(0.0, np.radians(0.5), (40, 3))
     meas = simulate_measurements(G, robot["dk"], q, 0.01, 0.002, rng)
     cal = identify(G, meas, method="first-order", validation=NO_VAL, **SIG)
-    assert cal.info["rank"] < 42 and "rank-low" in codes(cal)
+    assert calibration_info(cal)["rank"] < 42 and "rank-low" in codes(cal)
 
 
 def test_check_repeated_poses_names_them() -> None:
@@ -272,10 +282,10 @@ def test_only_and_fix_are_excluded_not_unidentifiable(robot: dict) -> None:
     cal = identify(
         G, robot["meas"], method="first-order", only=only, fix={"l11": 0.0}, validation=NO_VAL, **SIG
     )
-    st = {p["name"]: p for p in cal.info["parameters"]}
+    st = {p["name"]: p for p in calibration_info(cal)["parameters"]}
     assert st["l11"]["status"] == "fixed" and "--fix" in st["l11"]["reason"]
     assert st["a11_x"]["status"] == "excluded" and "--only" in st["a11_x"]["reason"]
-    assert cal.info["unidentifiable"] == [] and len(cal.info["excluded"]) == 46
+    assert calibration_info(cal)["unidentifiable"] == [] and len(calibration_info(cal)["excluded"]) == 46
     assert all(st[n]["status"] == "identified" for n in only[1:])
 
 
@@ -294,8 +304,8 @@ def test_combinations_after_fix_have_no_negligible_terms(robot: dict) -> None:
     # Off the nominal geometry the exact dependencies leave rounding terms (1e-8 and below) ...
     assert smallest_coefficient(cal.identification.identifiability.combinations) < 1e-7
     # ... which the calibration file drops (contribution below 1e-6 of the absorbed column).
-    assert smallest_coefficient(cal.info["combinations"]) > 1e-7
-    assert "a12_z" in cal.info["combinations"]["a11_z"]
+    assert smallest_coefficient(calibration_info(cal)["combinations"]) > 1e-7
+    assert "a12_z" in calibration_info(cal)["combinations"]["a11_z"]
 
 
 # ------------------------------------------------------------------------------ the tracker's base frame
@@ -304,9 +314,9 @@ def test_joint_frame_calibration_refuses_base_frame_compensation(robot: dict) ->
     R, t = rotation_matrix(np.array([0.2, -0.1, 1.0])), np.array([1500.0, -300.0, 800.0])
     meas = simulate_measurements(G, robot["dk"], robot["q"], 0.01, 0.002, rng, tracker_from_base=(R, t))
     joint = identify(G, meas, frame="tracker", validation=NO_VAL, **SIG)
-    fe = joint.info["frame_estimate"]
+    fe = calibration_info(joint)["frame_estimate"]
     assert fe["base_frame_determined"] is False and codes(joint) == ["base-frame-shifted"]
-    assert "--registration" in joint.info["warnings"][0]["message"]
+    assert "--registration" in calibration_info(joint)["warnings"][0]["message"]
     # With the held parameters free the rotation is determined to degrees, not to the 0.002 deg of the
     # conditional std.
     assert min(fe["rotation_std_all_free_deg"]) > 0.05
@@ -323,7 +333,7 @@ def test_joint_frame_calibration_refuses_base_frame_compensation(robot: dict) ->
     reg = identify(
         G, meas, frame="tracker", registration=RigidTransform(R=R.T, t=-R.T @ t), validation=NO_VAL
     )
-    assert reg.info["frame_estimate"]["base_frame_determined"] is True
+    assert calibration_info(reg)["frame_estimate"]["base_frame_determined"] is True
     assert "base-frame-shifted" not in codes(reg)
     miss = np.linalg.norm(delta.forward_complete(reg.compensate(x), G, robot["dk"]).tcp - x, axis=1)
     assert miss.max() < 0.05

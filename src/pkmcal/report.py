@@ -632,11 +632,8 @@ _CONSISTENT_MAX = 1.5
 
 def _tcp_section(rec: CalibrationRecord) -> str:
     """Figure, table and explanation of the TCP error over the workspace before and after compensation."""
-    from pkmcal.identification.calibration import (
-        WORKSPACE_REPORT_POSES,
-        calibration_from_dict,
-        calibration_workspace_error,
-    )
+    from pkmcal.identification.calibration import WORKSPACE_REPORT_POSES, calibration_workspace_error
+    from pkmcal.io.calibration_file import calibration_from_dict
 
     try:
         calib = calibration_from_dict(write_calibration(rec))

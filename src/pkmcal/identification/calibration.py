@@ -4,17 +4,15 @@ Pure computation (no files): :mod:`pkmcal.cli` reads and writes. A :class:`Calib
 ``pkmcal identify`` writes and ``pkmcal compensate`` reads: the identified robot, and its record
 (:class:`~pkmcal.identification.result.CalibrationRecord`, what the calibration file holds). The file's keys
 are known to :mod:`pkmcal.io.calibration_file` only; :func:`calibration_from_record`,
-:func:`calibration_from_model` and :func:`calibration_from_dict` check what it read against the kind's
-model. Identification itself is in :mod:`pkmcal.identification.workflow`, simulation in
-:mod:`pkmcal.simulation` (re-exported here for old callers). Written once against the contract
+:func:`calibration_from_model` (and :func:`pkmcal.io.calibration_file.calibration_from_dict`) check what
+it read against the kind's model. Identification itself is in :mod:`pkmcal.identification.workflow`,
+simulation in :mod:`pkmcal.simulation` (re-exported here for old callers). Written once against the contract
 :class:`pkmcal.robots.base.RobotModel`: no kind is imported.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import Any, Literal
 
 import numpy as np
@@ -25,12 +23,6 @@ from pkmcal.errors import PkmcalError
 from pkmcal.identification.linear import LinearIdentification
 from pkmcal.identification.registration import registration_info, registration_tcp_variance
 from pkmcal.identification.result import CalibrationRecord, IdentifiedModel
-from pkmcal.io.calibration_file import (
-    REQUIRED_KEYS,
-    read_calibration,
-    read_identified_model,
-    write_calibration,
-)
 from pkmcal.params import FloatArray, ParameterLayout
 from pkmcal.robots import as_model, as_robot, get_kind, kinds
 from pkmcal.robots.base import COMPENSATION_METHODS, CompensationMethod, Robot, RobotModel
@@ -60,7 +52,6 @@ __all__ = [
     "Method",
     "Model",
     "WorkspaceError",
-    "calibration_from_dict",
     "calibration_from_model",
     "calibration_from_record",
     "calibration_workspace_error",
@@ -158,14 +149,6 @@ class Calibration:
             if fe is not None and not fe.determines_base_frame:
                 shift = fe.base_frame_reason or FRAME_SHIFT_REASON
             object.__setattr__(self, "frame_shift", shift)
-
-    @cached_property
-    def info(self) -> dict[str, Any]:
-        """The calibration file's content (``docs/formats.md``): ``write_calibration(record)`` (``{}``
-        without a record), made at the first access and the same dict after it. Kept for scripts written
-        before :attr:`record` (read its attributes instead); changing the dict changes neither the record nor
-        what pkmcal computes or writes."""
-        return {} if self.record is None else write_calibration(self.record)
 
     @property
     def layout(self) -> ParameterLayout:
@@ -361,29 +344,6 @@ def calibration_from_record(record: CalibrationRecord, source: str = "calibratio
     return calibration_from_model(identified, source, record=record)
 
 
-def calibration_from_dict(data: Mapping[str, Any], source: str = "calibration") -> Calibration:
-    """Read back a calibration file written by ``pkmcal identify``
-    (``pkmcal.identification.workflow.identify``), for any kind.
-
-    What compensation needs is read by :func:`pkmcal.io.calibration_file.read_identified_model` (a full
-    file or a minimal one: ``model``, ``robot``, ``parameters``) and checked by
-    :func:`calibration_from_model`: the ``robot`` table is read by
-    :func:`pkmcal.robots.table.robot_from_dict`; ``model`` must be one of its kind's models (canonical
-    name) and ``parameters`` must hold each of its errors once, in its display unit. A full file (every
-    key of :data:`pkmcal.io.calibration_file.REQUIRED_KEYS`) is also read whole
-    (:func:`pkmcal.io.calibration_file.read_calibration`) into :attr:`Calibration.record`.
-
-    Raises
-    ------
-    PkmcalError
-        Naming ``source`` and the key: see :func:`read_identified_model`, :func:`calibration_from_model`
-        and, for a full file, :func:`read_calibration`.
-    """
-    identified = read_identified_model(data, source)
-    record = read_calibration(data, source) if all(k in data for k in REQUIRED_KEYS) else None
-    return calibration_from_model(identified, source, record=record)
-
-
 #: Evaluation targets of :func:`calibration_workspace_error` (seeded: the same for every report).
 WORKSPACE_REPORT_POSES = 400
 
@@ -455,7 +415,7 @@ def calibration_workspace_error(
     ----------
     calibration : Calibration
         An identified robot, e.g. read back with
-        :func:`pkmcal.identification.calibration.calibration_from_dict`;
+        :func:`pkmcal.io.calibration_file.calibration_from_dict`;
         its ``record.covariance`` (parameters in display units) gives the prediction after compensation.
     n_targets : int
     seed : int

@@ -33,6 +33,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from pkmcal.errors import PkmcalError, shown
+from pkmcal.identification.calibration import Calibration, calibration_from_model
 from pkmcal.identification.nonlinear import Convergence
 from pkmcal.identification.registration import (
     COVARIANCE_UNITS,
@@ -70,6 +71,8 @@ from pkmcal.identification.result import (
 __all__ = [
     "FORMAT_VERSION",
     "REQUIRED_KEYS",
+    "calibration_from_dict",
+    "calibration_info",
     "load_calibration",
     "read_calibration",
     "read_calibration_json",
@@ -1149,3 +1152,33 @@ def save_calibration(record: CalibrationRecord, path: str | Path) -> None:
     from pkmcal.io.files import write_json
 
     write_json(Path(path), write_calibration(record))
+
+
+def calibration_from_dict(data: Mapping[str, Any], source: str = "calibration") -> Calibration:
+    """Read back a calibration file written by ``pkmcal identify``
+    (``pkmcal.identification.workflow.identify``), for any kind.
+
+    What compensation needs is read by :func:`pkmcal.io.calibration_file.read_identified_model` (a full
+    file or a minimal one: ``model``, ``robot``, ``parameters``) and checked by
+    :func:`calibration_from_model`: the ``robot`` table is read by
+    :func:`pkmcal.robots.table.robot_from_dict`; ``model`` must be one of its kind's models (canonical
+    name) and ``parameters`` must hold each of its errors once, in its display unit. A full file (every
+    key of :data:`pkmcal.io.calibration_file.REQUIRED_KEYS`) is also read whole
+    (:func:`pkmcal.io.calibration_file.read_calibration`) into :attr:`Calibration.record`.
+
+    Raises
+    ------
+    PkmcalError
+        Naming ``source`` and the key: see :func:`read_identified_model`, :func:`calibration_from_model`
+        and, for a full file, :func:`read_calibration`.
+    """
+    identified = read_identified_model(data, source)
+    record = read_calibration(data, source) if all(k in data for k in REQUIRED_KEYS) else None
+    return calibration_from_model(identified, source, record=record)
+
+
+def calibration_info(calibration: Calibration) -> dict[str, Any]:
+    """The calibration file's content of ``calibration`` (``docs/formats.md``): :func:`write_calibration` of
+    its record (``{}`` without one). What ``Calibration.info`` gave before the codec left
+    :mod:`pkmcal.identification`."""
+    return {} if calibration.record is None else write_calibration(calibration.record)
