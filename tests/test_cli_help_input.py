@@ -143,8 +143,9 @@ def test_an_implausible_tool_is_refused(tmp_path: Path, command: str) -> None:
 
 def test_a_tool_within_the_robots_size_is_taken(tmp_path: Path) -> None:
     done = run_cli(
-        "plan", "--robot", KIT, "--out", "p.csv", "--poses", "12", "--tool", "0,0,-400", cwd=tmp_path
-    )
+        "plan", "--robot", KIT, "--out", "p.csv", "--poses", "12", "--tool", "0,0,-400",
+        "--candidates", "300", cwd=tmp_path,
+    )  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert "0, 0, -400" in done.stdout
 
@@ -444,8 +445,13 @@ def test_the_how_many_table_keeps_the_plans_row_below_full_rank() -> None:
     assert "(the greedy selection is below full rank up to it)" in out
 
 
+@pytest.mark.benchmark
 def test_the_example_printer_cfg_is_what_its_generator_writes() -> None:
-    """The saved block of examples/printer.cfg is tests/example_printer_cfg.py's simulation, to the byte."""
+    """The saved block of examples/printer.cfg is tests/example_printer_cfg.py's simulation, to the byte.
+
+    A benchmark (15 s: Klipper's coordinate descent in Python): run ``pytest -m benchmark -k example_printer``
+    after changing the generator, the kit printer or the firmware import; the example's use is tested on
+    every run (``test_the_readme_printer_workflow_runs_on_the_example_printer_cfg``)."""
     from example_printer_cfg import EXAMPLE, example_text
 
     current = EXAMPLE.read_text(encoding="utf-8")
