@@ -90,6 +90,7 @@ def test_linear_base_is_not_the_right_parameterisation_for_the_exact_model() -> 
     assert np.max(np.abs(full.residuals_after)) < 1e-9
 
 
+@pytest.mark.benchmark  # a Monte-Carlo study (bench/bench_floor_mc.py runs it at 1000 draws), 9 s
 def test_predicted_floor_matches_monte_carlo() -> None:
     draws = 100
     for h in (0.0, 200.0):

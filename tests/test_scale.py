@@ -228,6 +228,7 @@ def _identify_peak(n: int, method: str) -> int:
         tracemalloc.stop()
 
 
+@pytest.mark.benchmark  # memory targets are checked by benchmarks (bench/bench_identify_scale.py), 8 s
 def test_identify_memory_grows_linearly() -> None:
     """Four times the poses take about four times the memory (quadratic growth would give 16).
 
