@@ -182,7 +182,9 @@ class PlanarComplete(RobotModel):
         )
 
     def rod_closure(self, q: ArrayLike, pose: Pose, dk: ArrayLike | None = None) -> FloatArray:
-        """``|A1 B1| - l1`` and ``|A2 B2| - l2`` (N, 2) (mm) of the plate ``pose``."""
+        """How far the plate ``pose`` is from closing each rod (N, 2) (mm): the distance of ``B1`` from where
+        the actuated rod puts it (``A1 + l1 u(q + q0)``, so the joint's angle counts too), and
+        ``|A2 B2| - l2``."""
         qa = _q(q)[:, 0]
         g = self._g(dk)
         tx, ty, _ = self._tool()
@@ -194,7 +196,6 @@ class PlanarComplete(RobotModel):
         th = qa + g.q0
         A1 = np.array([-g.a1x, 0.0])
         A2 = np.array([g.a2x, g.a2y])
-        # The actuated rod's direction is the joint's: its closure is where B1 is from A1 + l1 u.
         u = np.stack([np.sin(th), -np.cos(th)], axis=-1)
         r1 = np.linalg.norm(B1 - (A1 + g.l1 * u), axis=1)
         r2 = np.linalg.norm(B2 - A2, axis=1) - g.l2
