@@ -23,21 +23,16 @@ def test_the_deltas_have_their_studies() -> None:
 @pytest.mark.parametrize("spec", STUDIES, ids=lambda s: s.command)
 def test_options_and_defaults_are_the_studys(spec) -> None:
     study = importlib.import_module(spec.module)
-    params = inspect.signature(study.reproduce).parameters
-    # The command's options are exactly the keywords of the study's reproduce, with its defaults.
-    assert [o.name for o in spec.options] == list(params)
-    for option in spec.options:
-        assert params[option.name].default == option.default, option.name
-    # And the scenario's own defaults (the config dataclass the study runs).
-    configs = [
-        c
-        for _, c in inspect.getmembers(study, dataclasses.is_dataclass)
-        if c.__name__.endswith("StudyConfig")
-    ]
+    # The command's options are fields of the scenario the study runs, with its defaults.
+    members = inspect.getmembers(study, dataclasses.is_dataclass)
+    configs = [c for _, c in members if c.__name__.endswith("StudyConfig")]
     assert len(configs) == 1
     cfg = configs[0]()
+    fields = {f.name for f in dataclasses.fields(cfg)}
     for option in spec.options:
+        assert option.name in fields, option.name
         assert getattr(cfg, option.name) == option.default, option.name
+        assert type(getattr(cfg, option.name)) is type(option.default), option.name
 
 
 @pytest.mark.parametrize("spec", STUDIES, ids=lambda s: s.command)

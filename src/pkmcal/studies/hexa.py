@@ -13,6 +13,7 @@ Pure computation; ``pkmcal reproduce hexa`` writes the figures and ``summary.jso
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -153,24 +154,9 @@ def study_summary(result: HexaStudyResult) -> dict[str, object]:
     }
 
 
-def reproduce(
-    *,
-    seed: int = 0,
-    poses: int = 60,
-    noise_mm: float = 0.01,
-    noise_deg: float = 0.002,
-    errors_mm: float = 0.1,
-    errors_deg: float = 0.01,
-) -> Reproduced:
-    """``pkmcal reproduce hexa``: :func:`run_hexa_study` of the scenario with these values
-    (:class:`HexaStudyConfig`), its summary, and the figures' words."""
-    cfg = HexaStudyConfig(
-        seed=seed,
-        poses=poses,
-        noise_mm=noise_mm,
-        noise_deg=noise_deg,
-        errors_mm=errors_mm,
-        errors_deg=errors_deg,
-    )
+def reproduce(**options: Any) -> Reproduced:
+    """``pkmcal reproduce hexa``: :func:`run_hexa_study` of :class:`HexaStudyConfig` with these
+    ``options`` (its fields; the others keep their defaults), its summary, and the figures' words."""
+    cfg = HexaStudyConfig(**options)
     result = run_hexa_study(cfg)
     return Reproduced(result, dict(study_summary(result)), cfg.tool_lengths[0], "HEXA")

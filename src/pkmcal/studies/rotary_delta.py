@@ -6,6 +6,7 @@ Pure computation; :mod:`pkmcal.cli` writes the figures and ``summary.json``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -218,24 +219,9 @@ def study_summary(result: DeltaStudyResult) -> dict[str, object]:
     }
 
 
-def reproduce(
-    *,
-    seed: int = 0,
-    poses: int = 60,
-    noise_mm: float = 0.01,
-    noise_deg: float = 0.002,
-    errors_mm: float = 0.3,
-    errors_deg: float = 0.03,
-) -> Reproduced:
-    """``pkmcal reproduce delta``: :func:`run_delta_study` of the scenario with these values
-    (:class:`DeltaStudyConfig`), its summary, and the figures' words."""
-    cfg = DeltaStudyConfig(
-        seed=seed,
-        poses=poses,
-        noise_mm=noise_mm,
-        noise_deg=noise_deg,
-        errors_mm=errors_mm,
-        errors_deg=errors_deg,
-    )
+def reproduce(**options: Any) -> Reproduced:
+    """``pkmcal reproduce delta``: :func:`run_delta_study` of :class:`DeltaStudyConfig` with these
+    ``options`` (its fields; the others keep their defaults), its summary, and the figures' words."""
+    cfg = DeltaStudyConfig(**options)
     result = run_delta_study(cfg)
     return Reproduced(result, dict(study_summary(result)), -cfg.geometry.tcp[2], "Delta")

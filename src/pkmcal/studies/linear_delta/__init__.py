@@ -19,6 +19,7 @@ figures and tables apply.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -307,27 +308,11 @@ def study_summary(result: LinearDeltaStudyResult) -> dict[str, object]:
     }
 
 
-def reproduce(
-    *,
-    seed: int = 0,
-    poses: int = 60,
-    noise_mm: float = 0.01,
-    noise_deg: float = 0.002,
-    errors_mm: float = 0.1,
-    errors_deg: float = 0.05,
-    errors_ratio: float = 1e-4,
-) -> Reproduced:
-    """``pkmcal reproduce linear-delta``: :func:`run_linear_delta_study` of the scenario with these values
-    (:class:`LinearDeltaStudyConfig`), its summary, and the figures' words."""
-    cfg = LinearDeltaStudyConfig(
-        seed=seed,
-        poses=poses,
-        noise_mm=noise_mm,
-        noise_deg=noise_deg,
-        errors_mm=errors_mm,
-        errors_deg=errors_deg,
-        errors_ratio=errors_ratio,
-    )
+def reproduce(**options: Any) -> Reproduced:
+    """``pkmcal reproduce linear-delta``: :func:`run_linear_delta_study` of :class:`LinearDeltaStudyConfig`
+    with these ``options`` (its fields; the others keep their defaults), its summary, and the figures'
+    words."""
+    cfg = LinearDeltaStudyConfig(**options)
     result = run_linear_delta_study(cfg)
     return Reproduced(
         result, dict(study_summary(result)), cfg.measured_h, "Linear Delta", "nozzle", "print area", "nozzle"
