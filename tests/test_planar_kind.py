@@ -109,6 +109,12 @@ def test_the_commands_run_on_the_example(tmp_path: Path) -> None:
     scale = model.layout.display_scale()
     x = model.forward_operational(np.radians(q), true_dk / scale)
     np.testing.assert_allclose(x[:, 0], [-300.0, 0.0, 250.5], atol=0.05)
+    far = tmp_path / "far.csv"
+    far.write_text("x\n0\n5000\n")
+    bad = run_cli("compensate", "--robot", EXAMPLE, "--calibration", cal, "--targets", far, "--out", joints)
+    assert bad.returncode == 2 and "far.csv: row 3 (x = 5000 mm)" in bad.stderr, bad.stderr
+    assert "out of reach" in bad.stderr
+    np.testing.assert_array_equal(np.loadtxt(joints, delimiter=",", skiprows=1, ndmin=2), q)  # left as it was
     plan = tmp_path / "plan.csv"
     run_cli("plan", "--robot", EXAMPLE, "--poses", "12", "--out", plan, "--candidates", "200")
     assert json.loads(plan.with_suffix(".json").read_text())["rows_per_pose"] == 4

@@ -139,14 +139,15 @@ def _failing_rows(
 ) -> str:
     """On the failure path only: which target rows ``compute`` (the command's one computation) fails on,
     and why (first five); each row's coordinates named by ``layout`` (the kind's operational one; angles
-    in degrees), ``x, y, z`` (mm) without one."""
+    in degrees; its names in mm), ``x, y, z`` (mm) without one."""
     bad = []
     for k in range(x.shape[0]):
         try:
             compute(x[k : k + 1])
         except PkmcalError as exc:
             if layout is None or all(u == "mm" for u in layout.units):
-                where = f"x, y, z = {', '.join(f'{v:g}' for v in x[k])} mm"
+                names = "x, y, z" if layout is None else ", ".join(layout.names)
+                where = f"{names} = {', '.join(f'{v:g}' for v in x[k])} mm"
             else:
                 shown = x[k] * layout.display_scale()
                 where = ", ".join(
