@@ -88,6 +88,13 @@ def _q(q: ArrayLike) -> FloatArray:
     return qa
 
 
+def _x(x: ArrayLike) -> FloatArray:
+    xa = np.atleast_2d(np.asarray(x, dtype=float))
+    if xa.ndim != 2 or xa.shape[1] != 1 or not np.all(np.isfinite(xa)):
+        raise PkmcalError(f"planar targets must be finite numbers of shape (N, 1) (x), got {xa.shape}")
+    return xa
+
+
 class PlanarComplete(RobotModel):
     """The complete model: the 9 errors of eq. (40) (:data:`COMPLETE_LAYOUT`), exact in closed form."""
 
@@ -157,9 +164,7 @@ class PlanarComplete(RobotModel):
         """The joint that puts the TCP's ``x`` at each target (N, 1): Newton from ``q_start`` (the nominal
         inverse by default), ``dx/dq`` the ``q0`` column of the sensitivity (``q`` and ``q0`` enter as
         ``q + q0``)."""
-        xa = np.atleast_2d(np.asarray(x, dtype=float))
-        if xa.ndim != 2 or xa.shape[1] != 1 or not np.all(np.isfinite(xa)):
-            raise PkmcalError(f"planar targets must be finite numbers of shape (N, 1) (x), got {xa.shape}")
+        xa = _x(x)
         q = _q(self.inverse_nominal(xa) if q_start is None else q_start).copy()
         j = self.layout.index("q0")
         for _ in range(INVERSE_ITERATIONS):
@@ -271,9 +276,7 @@ class PlanarSimplified(PlanarComplete):
         self, x: ArrayLike, dk: ArrayLike | None = None, *, q_start: ArrayLike | None = None
     ) -> FloatArray:
         """Eq. (35): ``q = arcsin((x - c_x - t_x) / l) - q0``; (N, 1) -> (N, 1)."""
-        xa = np.atleast_2d(np.asarray(x, dtype=float))
-        if xa.ndim != 2 or xa.shape[1] != 1 or not np.all(np.isfinite(xa)):
-            raise PkmcalError(f"planar targets must be finite numbers of shape (N, 1) (x), got {xa.shape}")
+        xa = _x(x)
         q0, length = self._ks(dk)
         r = (xa[:, 0] - self._centre()[0] - self._tool()[0]) / length
         if np.any(np.abs(r) >= 1.0):
