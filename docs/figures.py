@@ -8,7 +8,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from pkmcal.robots import hexa
+from pkmcal.robots import h4, hexa
+from pkmcal.robots.h4 import kinematics as h4kin
 from pkmcal.robots.hexa import kinematics as kin
 from pkmcal.robots.linear_delta import complete as linear
 from pkmcal.robots.rodplate import plate_points
@@ -210,10 +211,81 @@ def hexa_figure() -> None:
     print(f"wrote {out}")
 
 
+def h4_figure() -> None:
+    """The H4: docs/img/h4_conventions.png, drawn from the model: a workspace pose from above, and the
+    singularity measure of the plate's closures across the mirror plane x = 0."""
+    robot = h4.default_robot()
+    model = h4.H4Complete(robot)
+    ch = model._nominal
+    x = np.array([[300.0, 40.0, -820.0, np.radians(20.0)]])
+    q = model.inverse_nominal(x)
+    s = model.forward_pose(q).extra
+    A, _, _ = h4kin.arm_ends(ch, q)
+    u, t = h4kin.chain_frames()
+    E = ch.P + robot.geometry.arm_length * (
+        np.cos(q[0])[:, None] * u + np.sin(q[0])[:, None] * [0.0, 0.0, 1.0]
+    )
+    fig, (top, curve) = plt.subplots(1, 2, figsize=(13, 6), constrained_layout=True)
+    for i in range(h4kin.N_CHAINS):
+        k = h4kin.BODY_OF_CHAIN[i]
+        top.plot([ch.P[i, 0], E[i, 0]], [ch.P[i, 1], E[i, 1]], color=f"C{i}", lw=4, alpha=0.6)
+        for j in range(2):
+            B = s.p[0, k] + s.R[0, k] @ ch.b[i, j]
+            top.plot([A[0, i, j, 0], B[0]], [A[0, i, j, 1], B[1]], color=f"C{i}", lw=1.0)
+        top.annotate("", ch.P[i, :2] + 70 * t[i, :2], ch.P[i, :2], arrowprops={"arrowstyle": "->"})
+        top.text(*(ch.P[i, :2] + 78 * t[i, :2]), f"$t_{i + 1}$", fontsize=10)
+        top.text(*(ch.P[i, :2] - 60 * u[i, :2]), f"$P_{i + 1}$ ({h4kin.AZIMUTHS_DEG[i]:.0f} deg)", fontsize=9)
+    for k, name in enumerate("AB"):
+        pts = np.array([s.p[0, k] + s.R[0, k] @ ch.b[i, j] for i in range(4) if h4kin.BODY_OF_CHAIN[i] == k
+                        for j in range(2)])  # fmt: skip
+        mid = pts.mean(axis=0)
+        order = np.argsort(np.arctan2(pts[:, 1] - mid[1], pts[:, 0] - mid[0]))
+        top.fill(*pts[order].T[:2], color="0.8", alpha=0.8)
+        top.text(*s.p[0, k, :2], f"  body {name}", fontsize=9)
+    ja, jb = s.p[0, 0], s.p[0, 1]
+    top.plot([ja[0], jb[0]], [ja[1], jb[1]], "k-", lw=3, label="central bar (revolutes at both ends)")
+    tcp = s.tcp(ch)[0]
+    top.plot(*tcp[:2], "r*", ms=12, label="TCP (below the bar's centre)")
+    top.axvline(0.0, color="r", lw=0.8, ls=":", label="singular plane x = 0")
+    top.set_title(
+        "top view, z towards the reader: x = (300, 40, -820) mm, theta = 20 deg\n"
+        "arms (thick) from P_i to the elbows, rod pairs to bodies A (chains 1, 2) and B (3, 4)",
+        fontsize=10,
+    )
+    top.legend(loc="lower left", fontsize=8)
+    top.set_aspect("equal")
+    top.set_xlabel("x (mm)")
+    top.set_ylabel("y (mm)")
+    top.grid(True, alpha=0.3)
+    xs = np.linspace(-400.0, 400.0, 161)
+    for theta in (0.0, 15.0, 30.0):
+        xx = np.stack(
+            [xs, np.full_like(xs, 40.0), np.full_like(xs, -820.0), np.full_like(xs, np.radians(theta))], 1
+        )
+        qq = model.inverse_nominal(xx)
+        centre, th, _ = h4kin.forward_simplified(model._simple, qq)
+        st = h4kin.home_state(len(qq), centre, th, ch)
+        sig = h4kin.scaled_sigma_min(h4kin.jacobians(ch, qq, st)[0], model._plate)
+        curve.semilogy(xs, np.maximum(sig, 1e-17), label=f"theta = {theta:.0f} deg")
+    curve.axhline(h4.NEAR_SINGULAR_SIGMA, color="k", ls="--", lw=0.8, label="compensation refuses below")
+    curve.axvspan(
+        h4.WORKSPACE_X[0] * 250.0, h4.WORKSPACE_X[1] * 250.0, color="g", alpha=0.1, label="sampled workspace"
+    )
+    curve.set_xlabel("TCP x (mm), y = 40, z = -820 mm")
+    curve.set_ylabel("smallest singular value of the scaled closure Jacobian")
+    curve.set_title("the plate's internal singularity: the mirror plane x = 0", fontsize=10)
+    curve.legend(fontsize=8)
+    curve.grid(True, which="both", alpha=0.3)
+    out = Path(__file__).parent / "img" / "h4_conventions.png"
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
+
+
 def main() -> None:
     delta_figure()
     linear_delta_figure()
     hexa_figure()
+    h4_figure()
 
 
 if __name__ == "__main__":
