@@ -21,6 +21,7 @@ import traceback
 import warnings
 from collections.abc import Iterator, Mapping
 from pathlib import Path
+from typing import Any
 
 
 @contextlib.contextmanager
@@ -40,6 +41,47 @@ def _environment(cwd: Path | str | None, env: Mapping[str, str] | None) -> Itera
         os.environ.update(old_env)
 
 
+#: The Click command built from each Typer app run here, with what it was built from (see
+#: :func:`_commands_built_once`).
+_BUILT: dict[int, tuple[Any, tuple[Any, ...], Any]] = {}
+
+
+def _made_of(app: Any) -> tuple[Any, ...]:
+    """What Typer builds an app's Click command from: its commands, groups and callback, at any depth."""
+    return (
+        tuple((c.name, c.callback) for c in app.registered_commands),
+        tuple((g.name, _made_of(g.typer_instance)) for g in app.registered_groups),
+        app.registered_callback,
+    )
+
+
+@contextlib.contextmanager
+def _commands_built_once() -> Iterator[None]:
+    """``typer.main.get_command`` builds an app's Click command once and hands out that command again.
+
+    Typer builds the whole command tree on every call of the app, inspecting every command's signature
+    (about 50 ms for pkmcal's); a process, as a user runs one, does that once. The command is built again
+    if the app's commands changed. Click makes a new context for every invocation: nothing of one run is
+    kept in the command for the next.
+    """
+    import typer.main
+
+    build = typer.main.get_command
+
+    def get_command(app: Any) -> Any:
+        made_of = _made_of(app)
+        built = _BUILT.get(id(app))
+        if built is None or built[0] is not app or built[1] != made_of:
+            built = _BUILT[id(app)] = (app, made_of, build(app))
+        return built[2]
+
+    typer.main.get_command = get_command
+    try:
+        yield
+    finally:
+        typer.main.get_command = build
+
+
 def run_cli(
     *args: str | Path, cwd: Path | str | None = None, env: Mapping[str, str] | None = None
 ) -> subprocess.CompletedProcess[str]:
@@ -52,6 +94,7 @@ def run_cli(
     code: int
     with (
         _environment(cwd, env),
+        _commands_built_once(),
         contextlib.redirect_stdout(out),
         contextlib.redirect_stderr(err),
         warnings.catch_warnings(),

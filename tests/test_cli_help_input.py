@@ -7,6 +7,7 @@ the value.
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 from collections.abc import Iterator
@@ -32,10 +33,14 @@ def _commands() -> Iterator[tuple[tuple[str, ...], object]]:
             todo.append(((*path, name), sub))
 
 
-COMMANDS = sorted(path for path, _ in _commands())
+#: Every command of ``pkmcal`` by its path of names (the Click command tree, built once).
+TREE = dict(_commands())
+COMMANDS = sorted(TREE)
 
 
+@functools.cache
 def _help(path: tuple[str, ...]) -> str:
+    """``pkmcal <path> --help`` (250 columns), run once per command: several tests read the same help."""
     done = run_cli(*path, "--help", env=WIDE)
     assert done.returncode == 0, done.stderr
     return done.stdout
@@ -62,7 +67,7 @@ def test_every_command_is_walked() -> None:
 @pytest.mark.parametrize("path", COMMANDS, ids=lambda p: " ".join(p) or "pkmcal")
 def test_help_shows_no_type_after_a_flag(path: tuple[str, ...]) -> None:
     """A flag takes no value: ``--version``, ``--strict / --no-strict``, ``--help``, never ``<bool>``."""
-    command = dict(_commands())[path]
+    command = TREE[path]
     text = _help(path)
     assert "<bool>" not in text
     flags = [p for p in getattr(command, "params", []) if getattr(p, "is_flag", False)]
@@ -95,7 +100,7 @@ def _bracketed(command: object) -> set[str]:
 @pytest.mark.parametrize("path", COMMANDS, ids=lambda p: " ".join(p) or "pkmcal")
 def test_help_shows_its_square_brackets(path: tuple[str, ...]) -> None:
     """Rich markup would eat ``[printer]``: every bracketed word of a help text is shown as written."""
-    command = dict(_commands())[path]
+    command = TREE[path]
     words = _bracketed(command)
     text = _flat(_help(path))
     for word in words:

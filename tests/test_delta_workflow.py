@@ -111,7 +111,10 @@ def tcp_errors(
     return before, after
 
 
-def test_full_pose_round_trip_and_tool_change(simulated: dict[str, Path]) -> None:
+@pytest.fixture(scope="module")
+def calibrated(simulated: dict[str, Path]) -> tuple[Path, str]:
+    """``identify`` of the full poses with the stated noise (the defaults): the file and what it printed.
+    Tests only read the file."""
     calib = simulated["dir"] / "calib.json"
     out = ok(
         "identify",
@@ -126,6 +129,22 @@ def test_full_pose_round_trip_and_tool_change(simulated: dict[str, Path]) -> Non
         "--sigma-deg",
         "0.002",
     )
+    return calib, out
+
+
+@pytest.fixture(scope="module")
+def calibrated_unvalidated(simulated: dict[str, Path]) -> Path:
+    """``identify --validate none`` of the full poses (nonlinear, the default method). Tests only read it."""
+    calib = simulated["dir"] / "calib_unvalidated.json"
+    ok("identify", "--validate", "none", "--robot", simulated["robot"], "--measurements", simulated["meas"],
+       "--out", calib)  # fmt: skip
+    return calib
+
+
+def test_full_pose_round_trip_and_tool_change(
+    simulated: dict[str, Path], calibrated: tuple[Path, str]
+) -> None:
+    calib, out = calibrated
     info = json.loads(calib.read_text())
     assert info["model"] == "complete" and not info["position_only"]
     assert info["rank"] == 42 and info["n_parameters"] == 51 and len(info["parameters"]) == 51
@@ -150,7 +169,7 @@ def test_full_pose_round_trip_and_tool_change(simulated: dict[str, Path]) -> Non
         assert after.max() < bound, (tcp, after.max())
 
 
-def test_methods_are_chosen_and_recorded(simulated: dict[str, Path]) -> None:
+def test_methods_are_chosen_and_recorded(simulated: dict[str, Path], calibrated_unvalidated: Path) -> None:
     d = simulated["dir"]
     first = d / "calib_first.json"
     ok(
@@ -170,18 +189,7 @@ def test_methods_are_chosen_and_recorded(simulated: dict[str, Path]) -> None:
     )
     info = json.loads(first.read_text())
     assert info["method"] == "first-order" and "nonlinear" not in info
-    nonlinear = d / "calib_methods.json"  # its own file: no test depends on another's leftovers
-    ok(
-        "identify",
-        "--validate",
-        "none",
-        "--robot",
-        simulated["robot"],
-        "--measurements",
-        simulated["meas"],
-        "--out",
-        nonlinear,
-    )
+    nonlinear = calibrated_unvalidated  # identify --validate none (the fixture's file, only read here)
     info = json.loads(nonlinear.read_text())
     assert info["method"] == "nonlinear" and info["nonlinear"]["convergence"]["status"] >= 1
     assert len(info["covariance"]["parameters"]) == info["nonlinear"]["n_free"]
@@ -264,7 +272,9 @@ def test_classical_model_fails_the_tool_change(simulated: dict[str, Path]) -> No
     assert far.max() > 5 * at_measured.max()
 
 
-def test_command_line_errors(simulated: dict[str, Path], tmp_path: Path) -> None:
+def test_command_line_errors(
+    simulated: dict[str, Path], calibrated: tuple[Path, str], tmp_path: Path
+) -> None:
     bad = tmp_path / "bad.csv"
     bad.write_text("q1,q2,q3,x,y\n1,2,3,4,5\n")
     proc = pkmcal(
@@ -292,15 +302,7 @@ def test_command_line_errors(simulated: dict[str, Path], tmp_path: Path) -> None
     assert proc.returncode == 2 and "too few measurements" in proc.stderr
     other = tmp_path / "other.toml"
     other.write_text(robot_to_toml(DeltaGeometry(arm_length=510.0)))
-    ok(
-        "identify",
-        "--robot",
-        simulated["robot"],
-        "--measurements",
-        simulated["meas"],
-        "--out",
-        tmp_path / "c.json",
-    )
+    calib, _ = calibrated  # identify of these measurements (the default noise, stated)
     targets = tmp_path / "t.csv"
     targets.write_text("x,y,z\n0,0,-1000\n")
     proc = pkmcal(
@@ -308,7 +310,7 @@ def test_command_line_errors(simulated: dict[str, Path], tmp_path: Path) -> None
         "--robot",
         other,
         "--calibration",
-        tmp_path / "c.json",
+        calib,
         "--targets",
         targets,
         "--out",
@@ -321,7 +323,7 @@ def test_command_line_errors(simulated: dict[str, Path], tmp_path: Path) -> None
         "--robot",
         simulated["robot"],
         "--calibration",
-        tmp_path / "c.json",
+        calib,
         "--targets",
         targets,
         "--out",
@@ -371,13 +373,13 @@ def test_reproduce_delta(tmp_path: Path) -> None:
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
 
 
-def test_streamed_compensation_equals_the_in_memory_path(simulated: dict[str, Path]) -> None:
+def test_streamed_compensation_equals_the_in_memory_path(
+    simulated: dict[str, Path], calibrated_unvalidated: Path
+) -> None:
     from pkmcal.io.calibration_file import calibration_from_dict
 
     d = simulated["dir"]
-    calib = d / "calib_stream.json"
-    ok("identify", "--validate", "none", "--robot", simulated["robot"], "--measurements", simulated["meas"],
-       "--out", calib)  # fmt: skip
+    calib = calibrated_unvalidated
     g = DeltaGeometry()
     x = delta.forward_complete(workspace_joints(g, 300, np.random.default_rng(9)), g).tcp
     write_targets(d / "t_stream.csv", x)

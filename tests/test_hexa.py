@@ -108,17 +108,28 @@ def test_the_forward_model_refuses_what_it_cannot_assemble(model: HexaComplete) 
         model.inverse_joints(far)
 
 
-def test_the_commands_identify_at_the_structural_rank_and_compensate(tmp_path: Path) -> None:
-    """60 simulated full poses: identify finds the 66 combinations; compensating targets ``x, y, z, rx,
-    ry, rz`` with the calibration puts the simulated robot on them to the identification's accuracy."""
-    meas, truth, cal = tmp_path / "m.csv", tmp_path / "t.json", tmp_path / "c.json"
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """``simulate`` 60 full poses of the example (seed 1, with the truth) and ``identify`` them, once: the
+    measurements, the truth and the calibration file, which the tests only read."""
+    d = tmp_path_factory.mktemp("hexa")
+    meas, truth, cal = d / "m.csv", d / "t.json", d / "c.json"
     res = run_cli(
         "simulate", "--robot", EXAMPLE, "--poses", "60", "--seed", "1", "--out", meas, "--truth", truth
     )
     assert res.returncode == 0, res.stderr
-    assert meas.read_text().splitlines()[0] == "q1,q2,q3,q4,q5,q6,x,y,z,rx,ry,rz"
     res = run_cli("identify", "--robot", EXAMPLE, "--measurements", meas, "--out", cal)
     assert res.returncode == 0, res.stderr
+    return {"meas": meas, "truth": truth, "cal": cal}
+
+
+def test_the_commands_identify_at_the_structural_rank_and_compensate(
+    calibrated: dict[str, Path], tmp_path: Path
+) -> None:
+    """60 simulated full poses: identify finds the 66 combinations; compensating targets ``x, y, z, rx,
+    ry, rz`` with the calibration puts the simulated robot on them to the identification's accuracy."""
+    meas, truth, cal = calibrated["meas"], calibrated["truth"], calibrated["cal"]
+    assert meas.read_text().splitlines()[0] == "q1,q2,q3,q4,q5,q6,x,y,z,rx,ry,rz"
     data = json.loads(cal.read_text())
     assert data["rank"] == 66 and data["verdict"].startswith("ok"), data["verdict"]
     model = HexaComplete(load_robot(EXAMPLE))
@@ -216,15 +227,12 @@ def test_the_hexa_study_orders_the_strategies(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "h" / "summary.json").read_text())["mechanism"] == "hexa"
 
 
-def test_a_target_file_of_positions_keeps_the_home_orientation(tmp_path: Path) -> None:
+def test_a_target_file_of_positions_keeps_the_home_orientation(
+    calibrated: dict[str, Path], tmp_path: Path
+) -> None:
     """``compensate`` on a HEXA with targets ``x, y, z`` only: the plate keeps its home orientation (the
     same joints as with ``rx, ry, rz = 0`` given), and it says so."""
-    cal = tmp_path / "c.json"
-    meas = tmp_path / "m.csv"
-    assert (
-        run_cli("simulate", "--robot", EXAMPLE, "--poses", "40", "--seed", "2", "--out", meas).returncode == 0
-    )
-    assert run_cli("identify", "--robot", EXAMPLE, "--measurements", meas, "--out", cal).returncode == 0
+    cal = calibrated["cal"]  # a calibration of the example (which one does not matter here)
     xyz, full = tmp_path / "xyz.csv", tmp_path / "full.csv"
     rows = [(10.0, -20.0, -560.0), (-35.5, 12.25, -600.0)]
     xyz.write_text("x,y,z\n" + "".join(f"{a},{b},{c}\n" for a, b, c in rows))
@@ -242,12 +250,11 @@ def test_a_target_file_of_positions_keeps_the_home_orientation(tmp_path: Path) -
     assert "keeps the home" not in " ".join(outs[1][1].split())
 
 
-def test_a_target_out_of_reach_is_named_with_its_coordinates(tmp_path: Path) -> None:
+def test_a_target_out_of_reach_is_named_with_its_coordinates(
+    calibrated: dict[str, Path], tmp_path: Path
+) -> None:
     """The refusal names the file's row and each coordinate with its unit (angles in deg)."""
-    cal = tmp_path / "c.json"
-    meas = tmp_path / "m.csv"
-    assert run_cli("simulate", "--robot", EXAMPLE, "--poses", "30", "--out", meas).returncode == 0
-    assert run_cli("identify", "--robot", EXAMPLE, "--measurements", meas, "--out", cal).returncode == 0
+    cal = calibrated["cal"]  # a calibration of the example (which one does not matter here)
     bad = tmp_path / "bad.csv"
     bad.write_text("x,y,z,rx,ry,rz\n0,0,-560,0,0,0\n0,0,-2000,0,0,5\n")
     out = tmp_path / "q.csv"

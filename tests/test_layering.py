@@ -44,6 +44,7 @@ passes with them and fails on any other. An entry that is no longer needed is li
 from __future__ import annotations
 
 import ast
+import functools
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -160,7 +161,10 @@ def all_imports() -> list[Import]:
     return [imp for path in sorted(PACKAGE.rglob("*.py")) for imp in imports_of(path)]
 
 
-IMPORTS = all_imports()
+@functools.cache
+def imports() -> list[Import]:
+    """:func:`all_imports`, parsed once, when a test first needs it (not while collecting the suite)."""
+    return all_imports()
 
 
 def under(name: str, prefix: str) -> bool:
@@ -274,7 +278,7 @@ def violations(rule: str) -> tuple[list[str], set[tuple[str, str]]]:
     """Messages of the violations of ``rule`` not allowed for now, and the allowances it used."""
     check = RULES[rule]
     out, used = [], set()
-    for imp in IMPORTS:
+    for imp in imports():
         for target in imp.targets:
             why = check(imp, target)
             if why is None:
@@ -397,11 +401,11 @@ def test_every_registered_kind_is_a_kind_module() -> None:
 
 def test_known_imports_are_seen() -> None:
     """The collector sees the lazy imports the rules hinge on (a rule over nothing cannot fail)."""
-    seen = {(imp.module, t) for imp in IMPORTS for t in imp.targets}
+    seen = {(imp.module, t) for imp in imports() for t in imp.targets}
     assert ("pkmcal.robots.base", "pkmcal.compensation") in seen  # lazy, `from pkmcal import compensation`
     assert ("pkmcal.robots", "pkmcal.robots.rotary_delta") in seen  # the registration
     assert ("pkmcal.studies.rotary_delta", "pkmcal.robots.rotary_delta") in seen
-    assert len({imp.module for imp in IMPORTS}) >= 30
+    assert len({imp.module for imp in imports()}) >= 30
 
 
 @pytest.mark.parametrize(

@@ -223,13 +223,15 @@ def test_pose_labels_name_the_outliers_in_the_warning_the_file_and_the_report(tm
     import json
 
     from cli_runner import run_cli
+    from figure_digest import digest_figures
 
     p, labels = _campaign_file(tmp_path, blunder_row=6)
     out, report = tmp_path / "c.json", tmp_path / "r.html"
-    res = run_cli(
-        "identify", "--robot", IRB360, "--measurements", p, "--out", out, "--report", report,
-        "--method", "first-order", "--validate", "none",
-    )  # fmt: skip
+    with digest_figures():  # the report's words are checked, not its figures (tests/figure_digest.py)
+        res = run_cli(
+            "identify", "--robot", IRB360, "--measurements", p, "--out", out, "--report", report,
+            "--method", "first-order", "--validate", "none",
+        )  # fmt: skip
     assert res.returncode == 0, res.stderr
     data = json.loads(out.read_text())
     assert [o["pose"] for o in data["outliers"]["poses"]] == ["P07"]

@@ -17,6 +17,7 @@ import pytest
 
 import pkmcal
 from cli_runner import run_cli
+from figure_digest import digest_figures
 from pkmcal import robots
 from pkmcal.data import Distances, Heights
 from pkmcal.identification import checks
@@ -63,9 +64,10 @@ def printer_data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
 
 def _identify(d: Path, *args: str | Path) -> tuple[str, dict[str, object], str]:
     out, report = d / "c.json", d / "r.html"
-    res = run_cli(
-        "identify", "--robot", PRINTER, "--model", "classical", "--out", out, "--report", report, *args
-    )
+    with digest_figures():  # the report's words are checked, not its figures (tests/figure_digest.py)
+        res = run_cli(
+            "identify", "--robot", PRINTER, "--model", "classical", "--out", out, "--report", report, *args
+        )
     assert res.returncode == 0, res.stderr
     return re.sub(r"\s+", " ", res.stdout + res.stderr), json.loads(out.read_text()), report.read_text()
 

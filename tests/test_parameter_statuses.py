@@ -18,6 +18,7 @@ import pytest
 
 import pkmcal
 from cli_runner import run_cli
+from figure_digest import digest_figures
 from pkmcal import robots
 from pkmcal.data import Heights, combine_measurements
 from pkmcal.identification import checks
@@ -64,10 +65,11 @@ def delta_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
         "--out", d / "m.csv", "--truth", d / "t.json",
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
-    res = run_cli(
-        "identify", "--robot", IRB360, "--measurements", d / "m.csv", "--out", d / "c.json",
-        "--report", d / "r.html", "--validate", "none",
-    )  # fmt: skip
+    with digest_figures():  # the report's words are checked, not its figures (tests/figure_digest.py)
+        res = run_cli(
+            "identify", "--robot", IRB360, "--measurements", d / "m.csv", "--out", d / "c.json",
+            "--report", d / "r.html", "--validate", "none",
+        )  # fmt: skip
     assert res.returncode == 0, res.stderr
     return {
         "summary": _words(res.stdout),

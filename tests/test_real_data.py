@@ -127,16 +127,25 @@ def gross(robot: dict) -> dict:
     }
 
 
+@pytest.fixture(scope="module")
+def reference_error(robot: dict, gross: dict) -> dict[float, float]:
+    """The TCP error at each tool of the clean data without the poses the blunders are in (the same for
+    every mode below, computed once)."""
+    keep = np.array([k for k in range(50) if k not in gross["idx"]])
+    reference = identify(G, gross["clean"].subset(keep), validation=NO_VAL, **SIG)
+    return {h: tcp_error(robot, reference, h) for h in (100.0, 400.0)}
+
+
 @pytest.mark.parametrize("mode", ["flag", "drop", "robust"])
-def test_gross_errors_are_found_and_handled(robot: dict, gross: dict, mode: str) -> None:
+def test_gross_errors_are_found_and_handled(
+    robot: dict, gross: dict, reference_error: dict[float, float], mode: str
+) -> None:
     cal = identify(G, gross["bad"], outliers=mode, validation=NO_VAL, **SIG)
     listed = {o["pose"] for o in calibration_info(cal)["outliers"]["poses"]}
     assert listed == gross["labels"]
     assert all(o["residual_sigma"] > 10 for o in calibration_info(cal)["outliers"]["poses"])
-    keep = np.array([k for k in range(50) if k not in gross["idx"]])
-    reference = identify(G, gross["clean"].subset(keep), validation=NO_VAL, **SIG)
     for h in (100.0, 400.0):
-        err, ref = tcp_error(robot, cal, h), tcp_error(robot, reference, h)
+        err, ref = tcp_error(robot, cal, h), reference_error[h]
         if mode == "flag":
             assert err > 5 * ref  # kept in the fit, the gross errors spoil it
         else:

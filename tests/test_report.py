@@ -354,7 +354,7 @@ def test_tcp_error_over_the_workspace(measurements: Any, truth: Any) -> None:
     np.testing.assert_allclose(ws.after_sd_mm, expected, rtol=1e-6)
     achieved = np.linalg.norm(delta.forward_complete(q_c, g, dk_true).tcp - ws.targets, axis=1)
     assert 0.3 < np.sqrt(np.mean(achieved**2)) / np.sqrt(np.mean(ws.after_sd_mm**2)) < 3.0
-    text = render_report(calibration_info(cal))
+    text = text_of(calibration_info(cal))  # the table's words (the figures are drawn for `report` above)
     table = section(text, "TCP error over the workspace")
     assert f">{np.sqrt(np.mean(ws.before_mm**2)):.4g}<" in row_of(table, "before compensation")
     assert f">{np.max(ws.after_sd_mm):.4g}<" in row_of(table, "after compensation (predicted 1 σ)")

@@ -40,7 +40,7 @@ from hypothesis import strategies as st
 from pkmcal import compensation
 from pkmcal.params import INTERNAL_UNITS, FloatArray
 from pkmcal.robots import get_kind, kinds
-from pkmcal.robots.base import ALL_POSE_ROWS, POSITION_ROWS, Pose, Robot, RobotModel
+from pkmcal.robots.base import ALL_POSE_ROWS, POSE_COLUMNS, POSITION_ROWS, Pose, Robot, RobotModel
 from pkmcal.rotations import rotation_matrix, rotation_vector
 
 # ------------------------------------------------------------------------------------------ the cases
@@ -133,23 +133,36 @@ def test_tool_and_plate_points(kind: str, name: str) -> None:
         np.testing.assert_allclose(pts, plate.tcp + pose.R @ np.array(p), rtol=0, atol=EXACT_MM)
         np.testing.assert_array_equal(model.robot.target(tname), p)
     np.testing.assert_allclose(model.plate_points(pose, np.tile(TOOL, (5, 1))), pose.tcp, rtol=0, atol=1e-12)
-    # The operational coordinates are the rows of X they name: the TCP's, and the plate's rotation vector.
+    # The operational coordinates named as rows of X (the files' x, y, z, rx, ry, rz) are those rows: the
+    # TCP's, and the plate's rotation vector. A coordinate of the kind's own (the H4's theta, the bar's
+    # azimuth) is the kind's to test.
     op = model.forward_operational(q, dk)
     assert op.shape == (5, model.operational.size)
-    for col, row in enumerate(model.operational_rows):
+    assert len(model.operational_rows) == model.operational.size
+    for col, (row, name) in enumerate(zip(model.operational_rows, model.operational.names, strict=True)):
+        if name != POSE_COLUMNS[row]:
+            continue
         expected = pose.tcp[:, row] if row < 3 else rotation_vector(pose.R)[:, row - 3]
         np.testing.assert_allclose(op[:, col], expected, rtol=0, atol=0)
 
 
 # -------------------------------------------------------------------------------------- sensitivity
-def central_differences(model: RobotModel, q: FloatArray, dk: FloatArray) -> FloatArray:
-    """``dX/dk`` by central differences of ``forward_pose``, (N, 6, n)."""
-    out = np.zeros((q.shape[0], 6, model.layout.size))
+def perturbed_poses(model: RobotModel, q: FloatArray, dk: FloatArray) -> list[tuple[Pose, Pose]]:
+    """``forward_pose(q, dk + h e_j)`` and ``forward_pose(q, dk - h e_j)`` for each error ``j`` (steps
+    :data:`FD_STEP`): the poses both central differences below are taken from, solved once."""
+    out = []
     for j, unit in enumerate(model.layout.units):
-        h = FD_STEP[unit]
         e = np.zeros_like(dk)
-        e[j] = h
-        plus, minus = model.forward_pose(q, dk + e), model.forward_pose(q, dk - e)
+        e[j] = FD_STEP[unit]
+        out.append((model.forward_pose(q, dk + e), model.forward_pose(q, dk - e)))
+    return out
+
+
+def central_differences(model: RobotModel, poses: list[tuple[Pose, Pose]]) -> FloatArray:
+    """``dX/dk`` by central differences of ``forward_pose``, from :func:`perturbed_poses`, (N, 6, n)."""
+    out = np.zeros((poses[0][0].tcp.shape[0], 6, model.layout.size))
+    for j, (unit, (plus, minus)) in enumerate(zip(model.layout.units, poses, strict=True)):
+        h = FD_STEP[unit]
         out[:, :3, j] = (plus.tcp - minus.tcp) / (2 * h)
         out[:, 3:, j] = rotation_vector(plus.R @ transpose(minus.R)) / (2 * h)
     return out
@@ -184,7 +197,8 @@ def test_sensitivity_is_the_derivative_of_the_forward_model(
     assert S.shape == (4, 6, model.layout.size)
     off = [r for r in range(6) if r not in model.pose_rows]
     assert np.all(S[:, off] == 0.0), "rows outside pose_rows must be zero"
-    fd = central_differences(model, q, dk)
+    poses = perturbed_poses(model, q, dk)
+    fd = central_differences(model, poses)
     length = model.characteristic_length
     assert_columns_close(S, fd, length, f"{kind} {name} sensitivity")
     # The same with the pose handed over (the contract's shortcut; a kind may then solve differently, e.g.
@@ -197,11 +211,8 @@ def test_sensitivity_is_the_derivative_of_the_forward_model(
     p = np.tile(TARGETS[0][1], (4, 1))
     Sp = model.point_sensitivity(q, p, dk)
     fdp = np.zeros_like(Sp)
-    for j, unit in enumerate(model.layout.units):
-        e = np.zeros_like(dk)
-        e[j] = FD_STEP[unit]
-        plus = model.plate_points(model.forward_pose(q, dk + e), p)
-        minus = model.plate_points(model.forward_pose(q, dk - e), p)
+    for j, (unit, (plus_pose, minus_pose)) in enumerate(zip(model.layout.units, poses, strict=True)):
+        plus, minus = model.plate_points(plus_pose, p), model.plate_points(minus_pose, p)
         fdp[:, :, j] = (plus - minus) / (2 * FD_STEP[unit])
     scale = np.abs(fdp).max(axis=(0, 1))
     err = np.abs(Sp - fdp).max(axis=(0, 1))
